@@ -1,0 +1,1 @@
+"""Controllers: pure functions of observations, shared by simulation and real flight."""
