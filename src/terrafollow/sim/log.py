@@ -1,0 +1,112 @@
+"""Flight logs: one row per 200 ms control period, the same columns from simulation and real flight.
+
+Heights: ``ground_m`` and ``alt_m`` are in the DEM's vertical datum (see ``Terrain.vertical_datum``);
+``agl_m = alt_m - ground_m`` is datum-free. ``error_m`` is the controller's error
+(reference - altitude, with the reference taken at the look-ahead point, paper eq. 1).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from terrafollow.errors import TerrafollowError
+
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("t_s", "time since the controller started, s"),
+    ("lat_deg", "true latitude, WGS84 degrees"),
+    ("lon_deg", "true longitude, WGS84 degrees"),
+    ("east_m", "east of the mission origin, m"),
+    ("north_m", "north of the mission origin, m"),
+    ("ground_m", "DEM ground height under the vehicle, m (DEM datum)"),
+    ("alt_m", "true vehicle altitude, m (DEM datum)"),
+    ("agl_m", "true height above the DEM ground, m"),
+    ("error_m", "controller error: reference - sensed altitude, m"),
+    ("reference_m", "controller reference: look-ahead ground + wanted AGL, m (DEM datum)"),
+    ("v_cmd_east_mps", "commanded east velocity, m/s"),
+    ("v_cmd_north_mps", "commanded north velocity, m/s"),
+    ("v_cmd_up_mps", "commanded vertical velocity, m/s (up positive)"),
+    ("v_east_mps", "actual east velocity, m/s"),
+    ("v_north_mps", "actual north velocity, m/s"),
+    ("v_up_mps", "actual vertical velocity, m/s"),
+    ("power_w", "electrical power, W"),
+    ("energy_j", "electrical energy used since start, J"),
+    ("waypoint_index", "index of the target waypoint"),
+    ("horizontal_stop", "1 while the paper's stop rule holds horizontal speed at 0"),
+    ("cross_track_m", "signed distance from the current leg, m (left positive)"),
+)
+COLUMN_NAMES = tuple(name for name, _ in COLUMNS)
+
+
+@dataclass(frozen=True)
+class FlightLog:
+    """Columns of equal length T, one row per control period (see ``COLUMNS`` for units)."""
+
+    t_s: NDArray[np.float64]
+    lat_deg: NDArray[np.float64]
+    lon_deg: NDArray[np.float64]
+    east_m: NDArray[np.float64]
+    north_m: NDArray[np.float64]
+    ground_m: NDArray[np.float64]
+    alt_m: NDArray[np.float64]
+    agl_m: NDArray[np.float64]
+    error_m: NDArray[np.float64]
+    reference_m: NDArray[np.float64]
+    v_cmd_east_mps: NDArray[np.float64]
+    v_cmd_north_mps: NDArray[np.float64]
+    v_cmd_up_mps: NDArray[np.float64]
+    v_east_mps: NDArray[np.float64]
+    v_north_mps: NDArray[np.float64]
+    v_up_mps: NDArray[np.float64]
+    power_w: NDArray[np.float64]
+    energy_j: NDArray[np.float64]
+    waypoint_index: NDArray[np.float64]
+    horizontal_stop: NDArray[np.float64]
+    cross_track_m: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        lengths = {f.name: np.shape(getattr(self, f.name)) for f in fields(self)}
+        if len({s for s in lengths.values()}) != 1 or len(next(iter(lengths.values()))) != 1:
+            raise ValueError(f"FlightLog columns must be 1-D and of equal length, got {lengths}")
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def write_csv(self, path: str | Path) -> Path:
+        """Write the log as CSV with a header row of column names; returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = np.column_stack([getattr(self, n) for n in COLUMN_NAMES])
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(COLUMN_NAMES)
+            for row in data:
+                writer.writerow([f"{v:.9g}" for v in row])
+        return path
+
+    @classmethod
+    def read_csv(cls, path: str | Path) -> FlightLog:
+        """Read a log written by ``write_csv`` (or by ``terrafollow fly``); errors name the file and line."""
+        path = Path(path)
+        try:
+            with path.open(newline="") as fh:
+                reader = csv.reader(fh)
+                header = next(reader, None)
+                if header is None or not set(COLUMN_NAMES) <= set(header):
+                    missing = sorted(set(COLUMN_NAMES) - set(header or ()))
+                    raise TerrafollowError(f"{path}: line 1: not a terrafollow flight log (missing columns {missing})")
+                index = [header.index(n) for n in COLUMN_NAMES]
+                rows = []
+                for lineno, row in enumerate(reader, start=2):
+                    try:
+                        rows.append([float(row[i]) for i in index])
+                    except (ValueError, IndexError):
+                        raise TerrafollowError(f"{path}: line {lineno}: malformed flight-log row") from None
+        except OSError as exc:
+            raise TerrafollowError(f"{path}: cannot read flight log: {exc.strerror}") from None
+        data = np.asarray(rows, dtype=float).reshape(-1, len(COLUMN_NAMES))
+        return cls(**{n: data[:, i] for i, n in enumerate(COLUMN_NAMES)})
