@@ -52,14 +52,20 @@ class VerticalPD:
         """Forget the previous error: the next step has no derivative term."""
         self._prev_error_m = None
 
-    def step(self, error_m: ArrayLike) -> NDArray[np.float64]:
+    def step(self, error_m: ArrayLike, hold: ArrayLike | None = None) -> NDArray[np.float64]:
         """One control period: error (m, shape (N,)) -> clamped vertical velocity (m/s, up positive).
 
         On the first call after construction or ``reset`` the previous error is taken equal to
-        the current one, so a controller switched on mid-air does not kick.
+        the current one, so a controller switched on mid-air does not kick. Where ``hold``
+        (bool, (N,)) is true the error is unknown: the output is 0 and the previous error is
+        kept, so the derivative does not jump when the error comes back.
         """
         e = np.asarray(error_m, dtype=float)
         prev = e if self._prev_error_m is None else self._prev_error_m
+        if hold is not None:
+            hold = np.asarray(hold, dtype=bool)
+            e = np.where(hold, prev, e)
         v = self.kp * e + self.kd * (e - prev) / self.period_s
         self._prev_error_m = e.copy()
-        return np.clip(v, -self.max_v_ver_mps, self.max_v_ver_mps)
+        v = np.clip(v, -self.max_v_ver_mps, self.max_v_ver_mps)
+        return v if hold is None else np.where(hold, 0.0, v)

@@ -1,1 +1,17 @@
-"""vehicle"""
+"""Multicopter under ArduCopter GUIDED velocity control, its sensors and its energy use."""
+
+from terrafollow.vehicle.energy import drag_force_n, electrical_power_w, hover_power_w, isa_density_kgpm3
+from terrafollow.vehicle.multicopter import Multicopter, Sensed, max_level_speed_mps
+from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
+
+__all__ = [
+    "GRAVITY_MPS2",
+    "Multicopter",
+    "Sensed",
+    "VehicleParams",
+    "drag_force_n",
+    "electrical_power_w",
+    "hover_power_w",
+    "isa_density_kgpm3",
+    "max_level_speed_mps",
+]

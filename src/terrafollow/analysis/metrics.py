@@ -1,0 +1,287 @@
+"""Flight metrics from a ``FlightLog`` (one vehicle) or from batched arrays (T, N) (many vehicles).
+
+Two errors are reported and kept apart:
+
+* the **AGL error** ``agl_m - target_agl_m``: how far the vehicle truly was from the wanted height
+  above the DEM ground directly below it (positive = too high);
+* the **controller error** ``error_m = reference - sensed altitude`` (paper eq. 1, reference taken at
+  the look-ahead point): the quantity whose mean and standard deviation the paper's Tables 1 and 3
+  report (positive = below the reference).
+
+Durations weight each row by the time to the next row (the last row has zero weight), so a
+condition that holds on every row lasts exactly the flight time ``t_s[-1] - t_s[0]``.
+Standard deviations are population ones (ddof = 0), the maximum-likelihood sigma of a normal fit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from terrafollow.errors import ConfigurationError
+from terrafollow.sim.log import FlightLog
+
+J_PER_WH = 3600.0
+LEGAL_CEILING_AGL_M = 120.0  # EU open category limit quoted by the paper
+
+
+@dataclass(frozen=True)
+class FlightMetrics:
+    """Summary of one flight. Heights in m, times in s, energy in J (``energy_wh`` in Wh)."""
+
+    target_agl_m: float
+    ceiling_agl_m: float
+    samples: int
+    agl_error_mean_m: float
+    agl_error_std_m: float
+    agl_error_abs_p99_m: float
+    agl_error_abs_max_m: float
+    controller_error_mean_m: float
+    controller_error_std_m: float
+    min_agl_m: float
+    max_agl_m: float
+    time_below_half_agl_s: float
+    time_above_ceiling_s: float
+    horizontal_distance_m: float
+    vertical_distance_m: float
+    flight_time_s: float
+    energy_j: float
+    horizontal_stop_time_s: float
+
+    @property
+    def energy_wh(self) -> float:
+        """Energy used, watt-hours."""
+        return self.energy_j / J_PER_WH
+
+
+@dataclass(frozen=True)
+class GroundContact:
+    """One stretch of a log below the DEM ground (AGL < 0).
+
+    ``distance_m`` is the horizontal distance flown from the start of the log to the first
+    contact; ``depth_m`` is the deepest penetration below the ground (positive), reached at
+    ``deepest_t_s``.
+    """
+
+    start_t_s: float
+    end_t_s: float
+    lat_deg: float
+    lon_deg: float
+    distance_m: float
+    ground_m: float
+    depth_m: float
+    deepest_t_s: float
+
+
+def _row_durations_s(t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Time from each row to the next (s), 0 for the last row; shape (T,)."""
+    dt = np.zeros_like(t_s, dtype=float)
+    if t_s.size > 1:
+        dt[:-1] = np.diff(t_s)
+    return dt
+
+
+def along_track_m(east_m: ArrayLike, north_m: ArrayLike) -> NDArray[np.float64]:
+    """Cumulative horizontal distance flown (m) at each row, starting at 0; shape (T,)."""
+    e = np.asarray(east_m, float)
+    n = np.asarray(north_m, float)
+    steps = np.hypot(np.diff(e), np.diff(n))
+    return np.concatenate(([0.0], np.cumsum(steps)))
+
+
+def _check_target(target_agl_m: float, ceiling_agl_m: float) -> None:
+    if not (np.isfinite(target_agl_m) and target_agl_m > 0):
+        raise ConfigurationError(f"wanted AGL must be a finite height > 0 m, got {target_agl_m!r}")
+    if not (np.isfinite(ceiling_agl_m) and ceiling_agl_m > 0):
+        raise ConfigurationError(f"AGL ceiling must be a finite height > 0 m, got {ceiling_agl_m!r}")
+
+
+def flight_metrics(log: FlightLog, target_agl_m: float, ceiling_agl_m: float = LEGAL_CEILING_AGL_M) -> FlightMetrics:
+    """Metrics of one flight log against the wanted AGL (m) and the legal AGL ceiling (m)."""
+    _check_target(target_agl_m, ceiling_agl_m)
+    if len(log) == 0:
+        raise ConfigurationError("flight log is empty: no metrics can be computed")
+    dt = _row_durations_s(log.t_s)
+    agl_err = log.agl_m - target_agl_m
+    abs_err = np.abs(agl_err)
+    return FlightMetrics(
+        target_agl_m=float(target_agl_m),
+        ceiling_agl_m=float(ceiling_agl_m),
+        samples=len(log),
+        agl_error_mean_m=float(np.mean(agl_err)),
+        agl_error_std_m=float(np.std(agl_err)),
+        agl_error_abs_p99_m=float(np.percentile(abs_err, 99.0)),
+        agl_error_abs_max_m=float(np.max(abs_err)),
+        controller_error_mean_m=float(np.mean(log.error_m)),
+        controller_error_std_m=float(np.std(log.error_m)),
+        min_agl_m=float(np.min(log.agl_m)),
+        max_agl_m=float(np.max(log.agl_m)),
+        time_below_half_agl_s=float(np.sum(dt[log.agl_m < 0.5 * target_agl_m])),
+        time_above_ceiling_s=float(np.sum(dt[log.agl_m > ceiling_agl_m])),
+        horizontal_distance_m=float(along_track_m(log.east_m, log.north_m)[-1]),
+        vertical_distance_m=float(np.sum(np.abs(np.diff(log.alt_m)))),
+        flight_time_s=float(log.t_s[-1] - log.t_s[0]),
+        energy_j=float(log.energy_j[-1] - log.energy_j[0]),
+        horizontal_stop_time_s=float(np.sum(dt[log.horizontal_stop > 0.5])),
+    )
+
+
+def ground_contacts(log: FlightLog) -> tuple[GroundContact, ...]:
+    """Every stretch of the log with AGL < 0 (where a flight would have hit the ground), in time order."""
+    below = log.agl_m < 0.0
+    if not np.any(below):
+        return ()
+    dist = along_track_m(log.east_m, log.north_m)
+    edges = np.diff(np.concatenate(([0], below.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1)  # exclusive
+    contacts = []
+    for a, b in zip(starts, ends):
+        k = a + int(np.argmin(log.agl_m[a:b]))
+        contacts.append(GroundContact(
+            start_t_s=float(log.t_s[a]),
+            end_t_s=float(log.t_s[b - 1]),
+            lat_deg=float(log.lat_deg[a]),
+            lon_deg=float(log.lon_deg[a]),
+            distance_m=float(dist[a]),
+            ground_m=float(log.ground_m[a]),
+            depth_m=float(-log.agl_m[k]),
+            deepest_t_s=float(log.t_s[k]),
+        ))
+    return tuple(contacts)
+
+
+# ---------------------------------------------------------------------------------------------
+# Batched variants: arrays (T, N), one column per vehicle, with an ``active`` mask (T, N) that is
+# False once a vehicle has finished (or before it started). Every statistic is over active rows.
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Per-vehicle statistics of an error signal over its active rows; arrays (N,), m.
+
+    Vehicles with no active row get NaN.
+    """
+
+    mean_m: NDArray[np.float64]
+    std_m: NDArray[np.float64]
+    abs_p99_m: NDArray[np.float64]
+    abs_max_m: NDArray[np.float64]
+    samples: NDArray[np.int64]
+
+
+def _as_batch(values: ArrayLike, active: ArrayLike, name: str) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Values as (T, N) floats and the active mask broadcast to the same shape."""
+    v = np.asarray(values, float)
+    a = np.asarray(active, bool)
+    if v.ndim == 1:
+        v = v[:, None]
+        if a.ndim == 1:
+            a = a[:, None]
+    if v.ndim != 2:
+        raise ConfigurationError(f"{name} must have shape (T, N), got {v.shape}")
+    try:
+        m = np.broadcast_to(a, v.shape)
+    except ValueError:
+        raise ConfigurationError(f"active mask of shape {a.shape} does not match {name} of shape {v.shape}") from None
+    return v, m
+
+
+def error_stats(error_m: ArrayLike, active: ArrayLike = True) -> ErrorStats:
+    """Mean, std, p99 and max of |error| per vehicle over active rows; ``error_m`` (T, N) or (T,)."""
+    e, m = _as_batch(error_m, active, "error_m")
+    n = m.sum(axis=0)
+    masked = np.where(m, e, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        safe_n = np.maximum(n, 1)
+        mean = np.where(m, e, 0.0).sum(axis=0) / safe_n
+        var = np.where(m, (e - mean) ** 2, 0.0).sum(axis=0) / safe_n
+        abs_max = np.where(m, np.abs(e), -np.inf).max(axis=0)
+        p99 = np.full(e.shape[1], np.nan)
+        has = n > 0
+        if np.any(has):
+            p99[has] = np.nanpercentile(np.abs(masked[:, has]), 99.0, axis=0)
+    empty = n == 0
+    return ErrorStats(
+        mean_m=np.where(empty, np.nan, mean),
+        std_m=np.where(empty, np.nan, np.sqrt(var)),
+        abs_p99_m=p99,
+        abs_max_m=np.where(empty, np.nan, abs_max),
+        samples=n.astype(np.int64),
+    )
+
+
+def agl_error_stats(agl_m: ArrayLike, target_agl_m: float | ArrayLike, active: ArrayLike = True) -> ErrorStats:
+    """Statistics of the AGL error ``agl - target`` per vehicle; ``agl_m`` (T, N), target scalar or (N,)."""
+    a = np.asarray(agl_m, float)
+    return error_stats(a - np.asarray(target_agl_m, float), active)
+
+
+@dataclass(frozen=True)
+class BatchMetrics:
+    """The ``FlightMetrics`` quantities per vehicle; every array has shape (N,)."""
+
+    agl_error: ErrorStats
+    controller_error: ErrorStats
+    min_agl_m: NDArray[np.float64]
+    time_below_half_agl_s: NDArray[np.float64]
+    time_above_ceiling_s: NDArray[np.float64]
+    horizontal_distance_m: NDArray[np.float64]
+    vertical_distance_m: NDArray[np.float64]
+    flight_time_s: NDArray[np.float64]
+    energy_j: NDArray[np.float64]
+
+    @property
+    def energy_wh(self) -> NDArray[np.float64]:
+        return self.energy_j / J_PER_WH
+
+
+def batch_flight_metrics(
+    t_s: ArrayLike,
+    east_m: ArrayLike,
+    north_m: ArrayLike,
+    alt_m: ArrayLike,
+    agl_m: ArrayLike,
+    error_m: ArrayLike,
+    energy_j: ArrayLike,
+    active: ArrayLike,
+    target_agl_m: float | ArrayLike,
+    ceiling_agl_m: float = LEGAL_CEILING_AGL_M,
+) -> BatchMetrics:
+    """Per-vehicle metrics from arrays (T, N) sharing the time column ``t_s`` (T,).
+
+    Steps and durations count only between two consecutive active rows of the same vehicle;
+    energy is the last active value minus the first.
+    """
+    t = np.asarray(t_s, float)
+    alt, m = _as_batch(alt_m, active, "alt_m")
+    east = np.asarray(east_m, float).reshape(alt.shape)
+    north = np.asarray(north_m, float).reshape(alt.shape)
+    agl = np.asarray(agl_m, float).reshape(alt.shape)
+    energy = np.asarray(energy_j, float).reshape(alt.shape)
+    target = np.asarray(target_agl_m, float)
+    if t.shape != (alt.shape[0],):
+        raise ConfigurationError(f"t_s must have shape ({alt.shape[0]},), got {t.shape}")
+    pair = m[1:] & m[:-1]  # (T-1, N) steps inside the active stretch
+    dt = np.where(pair, np.diff(t)[:, None], 0.0)
+    agl_head = agl[:-1]
+    hdist = np.where(pair, np.hypot(np.diff(east, axis=0), np.diff(north, axis=0)), 0.0).sum(axis=0)
+    vdist = np.where(pair, np.abs(np.diff(alt, axis=0)), 0.0).sum(axis=0)
+    n_active = m.sum(axis=0)
+    first = np.argmax(m, axis=0)
+    last = m.shape[0] - 1 - np.argmax(m[::-1], axis=0)
+    cols = np.arange(m.shape[1])
+    empty = n_active == 0
+    return BatchMetrics(
+        agl_error=agl_error_stats(agl, target, m),
+        controller_error=error_stats(np.asarray(error_m, float).reshape(alt.shape), m),
+        min_agl_m=np.where(empty, np.nan, np.where(m, agl, np.inf).min(axis=0)),
+        time_below_half_agl_s=np.where(agl_head < 0.5 * target, dt, 0.0).sum(axis=0),
+        time_above_ceiling_s=np.where(agl_head > ceiling_agl_m, dt, 0.0).sum(axis=0),
+        horizontal_distance_m=hdist,
+        vertical_distance_m=vdist,
+        flight_time_s=np.where(empty, np.nan, t[last] - t[first]),
+        energy_j=np.where(empty, np.nan, energy[last, cols] - energy[first, cols]),
+    )

@@ -1,0 +1,64 @@
+"""One-screen terminal summaries of flight metrics, as aligned plain text."""
+
+from __future__ import annotations
+
+from terrafollow.analysis.metrics import FlightMetrics, GroundContact
+
+# (label, attribute, unit, format); attributes may be properties of FlightMetrics
+_ROWS: tuple[tuple[str, str, str, str], ...] = (
+    ("AGL error mean (AGL - wanted)", "agl_error_mean_m", "m", "{:+.3f}"),
+    ("AGL error std", "agl_error_std_m", "m", "{:.3f}"),
+    ("AGL |error| p99", "agl_error_abs_p99_m", "m", "{:.2f}"),
+    ("AGL |error| max", "agl_error_abs_max_m", "m", "{:.2f}"),
+    ("controller error mean (e = ref - alt)", "controller_error_mean_m", "m", "{:+.4f}"),
+    ("controller error std", "controller_error_std_m", "m", "{:.4f}"),
+    ("minimum AGL", "min_agl_m", "m", "{:.1f}"),
+    ("maximum AGL", "max_agl_m", "m", "{:.1f}"),
+    ("time below half the wanted AGL", "time_below_half_agl_s", "s", "{:.1f}"),
+    ("time above the AGL ceiling", "time_above_ceiling_s", "s", "{:.1f}"),
+    ("time in horizontal stop", "horizontal_stop_time_s", "s", "{:.1f}"),
+    ("horizontal distance", "horizontal_distance_m", "m", "{:.0f}"),
+    ("vertical distance (sum |dz|)", "vertical_distance_m", "m", "{:.0f}"),
+    ("flight time", "flight_time_s", "s", "{:.1f}"),
+    ("energy", "energy_j", "J", "{:.0f}"),
+    ("energy", "energy_wh", "Wh", "{:.2f}"),
+)
+
+
+def _header(m: FlightMetrics) -> str:
+    return (f"wanted AGL {m.target_agl_m:g} m, ceiling {m.ceiling_agl_m:g} m AGL, "
+            f"{m.samples} samples")
+
+
+def format_metrics(m: FlightMetrics, title: str = "Flight metrics") -> str:
+    """Aligned ``label  value unit`` lines for one flight."""
+    width = max(len(label) for label, *_ in _ROWS)
+    lines = [title, _header(m), "-" * (width + 18)]
+    for label, attr, unit, fmt in _ROWS:
+        lines.append(f"{label:<{width}}  {fmt.format(getattr(m, attr)):>12} {unit}")
+    return "\n".join(lines)
+
+
+def _diff(a: float, b: float) -> str:
+    if a == 0:
+        return "-" if b == 0 else "n/a"
+    return f"{100.0 * (b - a) / abs(a):+.2f}%"
+
+
+def format_comparison(without: FlightMetrics, with_: FlightMetrics,
+                      contacts: tuple[GroundContact, ...] = (), title: str = "With vs without altitude adjustment") -> str:
+    """Side-by-side table like the paper's Table 2, plus where the unadjusted flight hit the ground."""
+    width = max(len(label) for label, *_ in _ROWS)
+    head = f"{'':<{width}}  {'without':>12}  {'with':>12}  {'difference':>10}  unit"
+    lines = [title, _header(with_), head, "-" * len(head)]
+    for label, attr, unit, fmt in _ROWS:
+        a, b = getattr(without, attr), getattr(with_, attr)
+        lines.append(f"{label:<{width}}  {fmt.format(a):>12}  {fmt.format(b):>12}  {_diff(a, b):>10}  {unit}")
+    if contacts:
+        lines.append(f"without adjustment the vehicle goes below the ground {len(contacts)} time(s):")
+        for c in contacts:
+            lines.append(f"  t {c.start_t_s:7.1f}-{c.end_t_s:7.1f} s  at {c.distance_m:7.0f} m along the route "
+                         f"({c.lat_deg:.6f}, {c.lon_deg:.6f}), up to {c.depth_m:.1f} m deep")
+    else:
+        lines.append("without adjustment the vehicle never goes below the ground")
+    return "\n".join(lines)

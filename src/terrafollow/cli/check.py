@@ -1,0 +1,56 @@
+"""``terrafollow check``: pre-flight verdict on a mission over a DEM.
+
+Checks DEM coverage (with a look-ahead + acceptance + GNSS margin) and voids, the climb and
+descent rates the terrain demands at the planned speed, a stopping bound against the ground,
+the legal AGL ceiling, and the vehicle's lean-limited top speed (see
+``terrafollow.safety.preflight``). Prints one line per finding, then the verdict.
+Exit 0: safe to fly (possibly with warnings); 1: refused; 2: bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from terrafollow.cli._options import add_mission_arguments, mission_from_args, target_agl_m
+from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
+from terrafollow.safety.preflight import LEGAL_CEILING_AGL_M, PreflightLimits, check_mission
+
+EXIT_REFUSED = 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = PreflightLimits()
+    p = sub.add_parser("check", help="pre-flight verdict: coverage, voids, climb rates, ceiling, speed",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dem_arguments(p)
+    add_mission_arguments(p)
+    p.add_argument("--agl", type=float, metavar="M",
+                   help="wanted height above ground, m (default: the mission's terrain-relative altitude, else 40)")
+    p.add_argument("--speed", type=float, default=d.speed_mps, metavar="MPS", help="planned horizontal speed, m/s (%(default)s)")
+    p.add_argument("--look-ahead", type=float, default=d.look_ahead_m, metavar="M", help="look-ahead distance, m (%(default)s)")
+    p.add_argument("--ceiling", type=float, default=LEGAL_CEILING_AGL_M, metavar="M", help="legal ceiling, m AGL (%(default)s)")
+    p.add_argument("--max-climb", type=float, default=d.max_climb_mps, metavar="MPS",
+                   help="controller climb limit, m/s (%(default)s)")
+    p.add_argument("--max-descent", type=float, default=d.max_descent_mps, metavar="MPS",
+                   help="controller descent limit, m/s (%(default)s)")
+    p.add_argument("--gnss-error", type=float, default=d.gnss_error_m, metavar="M",
+                   help="horizontal position error budget, m (%(default)s)")
+    p.add_argument("--step-m", type=float, default=d.step_m, metavar="M", help="profile sample spacing, m (%(default)s)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_dem(args) as terrain:
+        mission = mission_from_args(args, uses_builtin_dem(args))
+        agl = target_agl_m(args, mission)
+        limits = PreflightLimits(target_agl_m=agl, speed_mps=args.speed, look_ahead_m=args.look_ahead,
+                                 ceiling_agl_m=args.ceiling, max_climb_mps=args.max_climb,
+                                 max_descent_mps=args.max_descent, gnss_error_m=args.gnss_error, step_m=args.step_m)
+        source = "--agl" if args.agl is not None else "the mission file / default"
+        print(f"mission {mission.path}: {len(mission.waypoints)} waypoints, {mission.length_m:.0f} m; "
+              f"wanted AGL {agl:g} m (from {source}); DEM {', '.join(terrain.paths)}")
+        verdict = check_mission(terrain, mission, limits)
+    for line in verdict.lines():
+        print(line)
+    return 0 if verdict.ok else EXIT_REFUSED
+

@@ -1,0 +1,83 @@
+"""``terrafollow dem info PATH... [--dem-crs CRS] [--vertical-datum DATUM]``: what a DEM holds.
+
+Prints, per file: driver, CRS (and whether it came from the file or --dem-crs), bounds in native
+units and in WGS84, resolution (native units and metres), size, no-data value and share, min/max
+height and the vertical datum assumed. PATH ``builtin`` (or no PATH with ``--builtin``) describes the
+built-in Jacksboro fault DEM. Several paths are opened as one terrain, so CRS and datum conflicts
+between tiles are reported as they would be for a flight.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from terrafollow.cli.common import BUILTIN_WORD, add_dem_arguments, open_from_args
+from terrafollow.errors import ConfigurationError
+from terrafollow.terrain import DEMInfo, geoid_grid_available
+from terrafollow.terrain.datum import VerticalDatum
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    dem = subparsers.add_parser("dem", help="inspect DEM files", description="Inspect DEM rasters.")
+    dem_sub = dem.add_subparsers(dest="dem_command", metavar="SUBCOMMAND")
+    info = dem_sub.add_parser("info", help="driver, CRS, bounds, resolution, no-data share, heights, datum",
+                              description=__doc__.split("\n\n")[1] if __doc__ else None)
+    info.add_argument("paths", nargs="*", metavar="PATH", help=f"DEM files, or {BUILTIN_WORD!r}")
+    info.add_argument("--builtin", action="store_true", help="describe the built-in Jacksboro fault DEM")
+    add_dem_arguments(info, paths_option=False)
+    info.set_defaults(func=run)
+    dem.set_defaults(func=lambda args: (dem.print_help(), 2)[1])
+
+
+def _fmt_bounds(b: tuple[float, float, float, float], digits: int) -> str:
+    return f"W {b[0]:.{digits}f}  S {b[1]:.{digits}f}  E {b[2]:.{digits}f}  N {b[3]:.{digits}f}"
+
+
+def format_info(info: DEMInfo) -> str:
+    """Human-readable lines describing one DEM file."""
+    native_digits = 6 if info.resolution_units.startswith("deg") else 2
+    datum = info.vertical_datum
+    if datum in (VerticalDatum.EGM96, VerticalDatum.EGM2008):
+        conv = "a PROJ geoid grid is available" if geoid_grid_available(datum) else \
+            "no PROJ geoid grid on this machine: heights are NOT converted to WGS84 ellipsoid (GNSS) heights"
+        datum_text = f"{datum.value} geoid ({conv})"
+    elif datum is VerticalDatum.UNKNOWN:
+        datum_text = "unknown (neither the file nor --vertical-datum says; state it with --vertical-datum)"
+    else:
+        datum_text = datum.value
+    nodata = "none" if info.nodata is None else f"{info.nodata:g}"
+    heights = ("no valid cells" if info.min_height_m is None
+               else f"{info.min_height_m:.2f} .. {info.max_height_m:.2f} m")
+    lines = [
+        f"{info.path}",
+        f"  driver          {info.driver}" + (f" (band 1 of {info.band_count})" if info.band_count > 1 else ""),
+        f"  CRS             {info.crs} [{'from the file' if info.crs_source == 'file' else 'stated by --dem-crs'}]",
+        f"  bounds native   {_fmt_bounds(info.bounds_native, native_digits)}",
+        f"  bounds WGS84    {_fmt_bounds(info.bounds_wgs84, 6)}",
+        f"  resolution      {info.resolution[0]:.8g} x {info.resolution[1]:.8g} {info.resolution_units}"
+        f" ({info.resolution_m[0]:.2f} x {info.resolution_m[1]:.2f} m)"
+        + ("  pixel-is-point" if info.pixel_is_point else ""),
+        f"  size            {info.width} x {info.height} cells",
+        f"  no data         value {nodata}, {100 * info.nodata_fraction:.4f} % of cells",
+        f"  heights         {heights}",
+        f"  vertical datum  {datum_text}",
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    paths = list(args.paths)
+    if args.builtin:
+        if paths:
+            raise ConfigurationError("--builtin describes the built-in terrain; give either --builtin or PATHs")
+        paths = [BUILTIN_WORD]
+    if not paths:
+        raise ConfigurationError(f"give DEM file PATHs, or {BUILTIN_WORD!r} / --builtin for the built-in terrain")
+    with open_from_args(paths, args.dem_crs, args.vertical_datum, args.smooth_m) as terrain:
+        infos = terrain.info()
+        print("\n\n".join(format_info(i) for i in infos))
+        if len(infos) > 1:
+            w, s, e, n = terrain.bounds_wgs84
+            print(f"\nterrain: {len(infos)} files, queryable WGS84 W {w:.6f} S {s:.6f} E {e:.6f} N {n:.6f}, "
+                  f"vertical datum {terrain.vertical_datum.value}")
+    return 0

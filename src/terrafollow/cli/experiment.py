@@ -1,0 +1,103 @@
+"""``terrafollow experiment``: the paper's evaluation on any terrain and mission.
+
+``look-ahead``: Tables 1 and 3, the controller error's mean and standard deviation (and the
+true AGL error) for each look-ahead distance, one batched simulation.
+``adjustment``: Tables 2 and 4, horizontal and vertical distance, flight time and energy
+without adjustment (altitude held from take-off, as a plain autopilot) and with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from terrafollow.analysis.experiments import (
+    adjustment_experiment,
+    adjustment_markdown,
+    look_ahead_experiment,
+    look_ahead_markdown,
+    write_rows_csv,
+)
+from terrafollow.analysis.figures import comparison_figure
+from terrafollow.analysis.metrics import ground_contacts
+from terrafollow.cli._options import (
+    add_controller_arguments,
+    add_mission_arguments,
+    add_vehicle_arguments,
+    controller_params,
+    mission_from_args,
+    target_agl_m,
+    vehicle_params,
+)
+from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
+from terrafollow.errors import ConfigurationError
+
+
+def _distances(text: str) -> np.ndarray:
+    """'2:20:2' (start:stop:step, stop included) or '0,2,4' -> distances in m."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(x) for x in text.split(":"))
+            if step <= 0:
+                raise ValueError
+            return np.round(np.arange(start, stop + step / 2, step), 9)
+        return np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP:STEP or a comma list of metres, got {text!r}") from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="reproduce the paper's tables (look-ahead sweep, with/without adjustment)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    kinds = p.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
+    for name, helptext in (("look-ahead", "Tables 1/3: error for each look-ahead distance"),
+                           ("adjustment", "Tables 2/4: distance, time, energy with and without adjustment")):
+        q = kinds.add_parser(name, help=helptext)
+        add_dem_arguments(q)
+        add_mission_arguments(q)
+        add_controller_arguments(q)
+        add_vehicle_arguments(q)
+        q.add_argument("--out", type=Path, default=Path(f"out/experiment-{name}"), help="output folder (%(default)s)")
+        if name == "look-ahead":
+            q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
+                           help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
+        q.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_dem(args) as terrain:
+        mission = mission_from_args(args, uses_builtin_dem(args))
+        agl = target_agl_m(args, mission)
+        params = controller_params(args, agl)
+        vehicle = vehicle_params(args)
+        progress = sys.stderr.isatty()
+        args.out.mkdir(parents=True, exist_ok=True)
+        print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m")
+        if args.experiment == "look-ahead":
+            if np.any(args.distances < 0):
+                raise ConfigurationError("look-ahead distances must be >= 0 m")
+            rows = look_ahead_experiment(terrain, mission, args.distances, params, vehicle, seed=args.seed,
+                                         progress=progress)
+            table = look_ahead_markdown(rows)
+            best = min((r for r in rows if r.completed), key=lambda r: r.error_std_m, default=None)
+            csv_path = write_rows_csv(rows, args.out / "look_ahead.csv")
+            tail = (f"lowest error std: look-ahead {best.look_ahead_m:g} m ({best.error_std_m:.3f} m)"
+                    if best else "no run completed")
+        else:
+            exp = adjustment_experiment(terrain, mission, params, vehicle, seed=args.seed, progress=progress)
+            table = adjustment_markdown(exp.rows)
+            csv_path = write_rows_csv(exp.rows, args.out / "adjustment.csv")
+            contacts = ground_contacts(exp.without.log)
+            fig = comparison_figure(exp.with_.log, exp.without.log, agl)
+            fig.savefig(args.out / "comparison.png")
+            tail = (f"without adjustment the vehicle would hit the ground {len(contacts)} time(s), first at "
+                    f"{contacts[0].distance_m:.0f} m along the route ({contacts[0].lat_deg:.6f}, {contacts[0].lon_deg:.6f})"
+                    if contacts else "without adjustment the vehicle never goes below the ground")
+    (args.out / "table.md").write_text(table + "\n")
+    print(table)
+    print(tail)
+    print(f"written: {csv_path}, {args.out / 'table.md'}")
+    return 0

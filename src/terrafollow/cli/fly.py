@@ -1,0 +1,115 @@
+"""``terrafollow fly``: fly a mission on a real ArduCopter (GUIDED) from a companion computer.
+
+Connects over MAVLink 2 (serial ``/dev/ttyAMA0,57600``, ``udpin:0.0.0.0:14550``,
+``tcp:127.0.0.1:5760`` ...), reads the autopilot's speed/acceleration/lean parameters, runs the
+pre-flight check (refuses an unsafe mission unless --force), then takes over a vehicle already
+flying in GUIDED, or with --takeoff switches to GUIDED, arms (retrying while pre-arm checks
+fail) and takes off to the wanted height. It streams velocity setpoints every 200 ms from the
+terrain-following controller. The pilot always wins: any mode change away from GUIDED stops
+terrafollow at once. Writes a flight-log CSV (flushed every row) and a .tlog of the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from terrafollow.cli._options import add_controller_arguments, add_mission_arguments, controller_params, target_agl_m
+from terrafollow.cli.emulate import parse_params
+from terrafollow.errors import ConfigurationError
+from terrafollow.link.limits import CommandLimits
+
+
+def _epilog() -> str:
+    from terrafollow.link.fly import EXIT_CODES
+
+    return "exit codes:\n" + "\n".join(f"  {code:3d}  {text}" for code, text in sorted(EXIT_CODES.items()))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from terrafollow.cli.common import add_dem_arguments
+
+    p = sub.add_parser("fly", help="fly a mission on ArduCopter over MAVLink (companion computer)",
+                       description=__doc__, epilog=_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="pymavlink connection: /dev/ttyAMA0,57600 | udpin:0.0.0.0:14550 | tcp:127.0.0.1:5760")
+    add_dem_arguments(p)
+    add_mission_arguments(p, required=True)
+    add_controller_arguments(p)
+    p.set_defaults(steering="leg")
+    p.add_argument("--cross-track-gain", type=float, default=0.2, metavar="PER_S",
+                   help="lateral correction per metre off the leg, 1/s (%(default)s; must be > 0)")
+    g = p.add_argument_group("vehicle handling")
+    g.add_argument("--takeoff", action="store_true", help="switch to GUIDED, arm and take off to --agl first")
+    g.add_argument("--land", action="store_true", help="land at the end of the mission (and on low battery)")
+    g.add_argument("--force", action="store_true", help="fly even if the pre-flight check refuses the mission")
+    g.add_argument("--altitude-source", choices=("relative", "amsl"), default="relative",
+                   help="relative: DEM ground at home + autopilot relative altitude (cancels the DEM datum at home); "
+                        "amsl: GLOBAL_POSITION_INT.alt (%(default)s)")
+    g.add_argument("--set-params", action="append", default=[], metavar="NAME=VALUE,...",
+                   help="PARAM_SET these before entering GUIDED (ArduPilot units), e.g. WPNAV_ACCEL_Z=200")
+    g.add_argument("--signing-key", metavar="HEX|PASSPHRASE",
+                   help="MAVLink 2 signing key: 64 hex digits, or a passphrase (sha256, as MAVProxy)")
+    g.add_argument("--source-system", type=int, default=255, help="our MAVLink system id (%(default)s)")
+    g.add_argument("--speedup", type=float, default=1.0,
+                   help="only against `terrafollow emulate --speedup K`: same K; refused if the vehicle clock disagrees")
+    s = p.add_argument_group("safety limits")
+    d = CommandLimits()
+    s.add_argument("--min-clearance", type=float, default=d.min_clearance_m, metavar="M",
+                   help="never descend below this height above the DEM ground, m (%(default)s)")
+    s.add_argument("--ceiling", type=float, default=d.ceiling_agl_m, metavar="M", help="never climb above, m AGL (%(default)s)")
+    s.add_argument("--max-climb", type=float, default=d.max_climb_mps, metavar="MPS", help="climb-rate limit, m/s (%(default)s)")
+    s.add_argument("--max-descent", type=float, default=d.max_descent_mps, metavar="MPS", help="descent-rate limit, m/s (%(default)s)")
+    s.add_argument("--telemetry-hold", type=float, default=1.0, metavar="S",
+                   help="telemetry older than this: zero velocity and hold (%(default)s)")
+    s.add_argument("--telemetry-lost", type=float, default=5.0, metavar="S",
+                   help="telemetry older than this: stop commanding, exit 12 (%(default)s)")
+    s.add_argument("--min-battery", type=float, default=20.0, metavar="PCT",
+                   help="battery below this (or an autopilot low-battery warning): safety stop (%(default)s)")
+    s.add_argument("--heartbeat-timeout", type=float, default=30.0, metavar="S", help="wait this long for a heartbeat (%(default)s)")
+    s.add_argument("--arm-timeout", type=float, default=120.0, metavar="S", help="keep retrying to arm this long (%(default)s)")
+    s.add_argument("--max-time", type=float, metavar="S", help="safety stop after this long following the mission")
+    p.add_argument("--log", type=Path, metavar="CSV", help="flight log (default out/fly/fly-<UTC time>.csv)")
+    p.add_argument("--tlog", type=Path, metavar="TLOG", help="MAVLink telemetry log (default: next to --log, .tlog)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from terrafollow.cli.common import open_dem
+    from terrafollow.link.fly import FlyConfig, fly
+    from terrafollow.link.mav import signing_key
+    from terrafollow.mission import load_mission
+
+    if not args.cross_track_gain > 0:
+        raise ConfigurationError(f"--cross-track-gain must be > 0, got {args.cross_track_gain!r}")
+    if args.steering != "leg":
+        raise ConfigurationError("fly follows the leg with cross-track correction: --steering waypoint is for "
+                                 "simulation only (real ArduCopter ignores direction changes while lean-saturated)")
+    log = args.log or Path("out/fly") / time.strftime("fly-%Y%m%dT%H%M%SZ.csv", time.gmtime())
+    tlog = args.tlog or log.with_suffix(".tlog")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    tlog.parent.mkdir(parents=True, exist_ok=True)
+    limits = CommandLimits(min_clearance_m=args.min_clearance, ceiling_agl_m=args.ceiling,
+                           max_climb_mps=args.max_climb, max_descent_mps=args.max_descent,
+                           max_horizontal_mps=max(args.speed, 0.1))
+    with open_dem(args) as terrain:
+        mission = load_mission(args.mission)
+        agl = target_agl_m(args, mission)
+        params = controller_params(args, agl)
+        from dataclasses import replace
+
+        params = replace(params, cross_track_gain_per_s=args.cross_track_gain)
+        config = FlyConfig(connect=args.connect, controller=params, limits=limits,
+                           altitude_source=args.altitude_source, takeoff=args.takeoff, land=args.land,
+                           force=args.force, set_params=parse_params(args.set_params),
+                           signing_key=signing_key(args.signing_key) if args.signing_key else None,
+                           log_path=log, tlog_path=tlog, heartbeat_timeout_s=args.heartbeat_timeout,
+                           arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
+                           telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
+                           max_time_s=args.max_time, speedup=args.speedup, source_system=args.source_system)
+        result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
+    t = result.timing
+    print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "
+          f"{t.late_mean_s * 1e3:.1f} ms, max {t.late_max_s * 1e3:.1f} ms, {t.overruns} overruns")
+    return result.exit_code

@@ -1,0 +1,85 @@
+"""``terrafollow simulate``: fly a mission over a DEM in simulation; log, metrics, figures.
+
+Writes into ``--out``: ``log.csv`` (one row per 200 ms, see ``terrafollow.sim.log.COLUMNS``),
+``metrics.json``, the paper's Figure 8/10 analogues (``altitude.png``, ``error_hist.png``,
+``agl_error_hist.png``, ``vertical_speed.png``) and, with ``--compare``, the "without
+adjustment" flight (``log_without.csv``, ``comparison.png``) with where it would have hit the ground.
+Exit 0 when the mission completed without touching the ground, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from terrafollow.analysis.figures import save_flight_figures
+from terrafollow.analysis.metrics import flight_metrics, ground_contacts
+from terrafollow.analysis.summary import format_comparison, format_metrics
+from terrafollow.cli._options import (
+    add_controller_arguments,
+    add_mission_arguments,
+    add_vehicle_arguments,
+    controller_params,
+    mission_from_args,
+    target_agl_m,
+    vehicle_params,
+)
+from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
+from terrafollow.sim.simulator import simulate
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="fly a mission over a DEM in simulation (log, metrics, figures)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dem_arguments(p)
+    add_mission_arguments(p)
+    add_controller_arguments(p)
+    add_vehicle_arguments(p)
+    p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output folder (%(default)s)")
+    p.add_argument("--compare", action="store_true", help="also fly without adjustment (altitude held from take-off)")
+    p.add_argument("--ceiling", type=float, default=120.0, metavar="M", help="legal ceiling, m AGL (%(default)s)")
+    p.add_argument("--max-time", type=float, metavar="S", help="simulated time limit, s (default: from the route length)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_dem(args) as terrain:
+        mission = mission_from_args(args, uses_builtin_dem(args))
+        agl = target_agl_m(args, mission)
+        params = controller_params(args, agl)
+        vehicle = vehicle_params(args)
+        progress = sys.stderr.isatty()
+        result = simulate(terrain, mission, params, vehicle, max_time_s=args.max_time, seed=args.seed, progress=progress)
+        without = (simulate(terrain, mission, params, vehicle, adjust=False, max_time_s=args.max_time,
+                            seed=args.seed, progress=progress) if args.compare else None)
+        datum = terrain.vertical_datum.value if hasattr(terrain.vertical_datum, "value") else str(terrain.vertical_datum)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    result.log.write_csv(out / "log.csv")
+    metrics = flight_metrics(result.log, agl, args.ceiling)
+    report = {"mission": mission.path, "target_agl_m": agl, "completed": result.completed,
+              "controller": {k: v for k, v in asdict(params).items()}, "metrics": asdict(metrics)}
+    print(f"mission {mission.path}: {len(mission.waypoints)} waypoints, {mission.length_m:.0f} m; "
+          f"wanted AGL {agl:g} m; heights in {datum}")
+    print(format_metrics(metrics, title="With terrain following"))
+    if not result.completed:
+        print(f"mission NOT completed within {result.log.t_s[-1]:.0f} s of simulated time")
+    touched = metrics.min_agl_m < 0
+    if without is not None:
+        without.log.write_csv(out / "log_without.csv")
+        m0 = flight_metrics(without.log, agl, args.ceiling)
+        contacts = ground_contacts(without.log)
+        print()
+        print(format_comparison(m0, metrics, contacts))
+        report["without_adjustment"] = {"metrics": asdict(m0), "ground_contacts": [asdict(c) for c in contacts]}
+    (out / "metrics.json").write_text(json.dumps(report, indent=2, default=float))
+    if not args.no_figures:
+        paths = save_flight_figures(result.log, out, agl, params.max_v_ver_mps,
+                                    without_log=None if without is None else without.log, datum=datum)
+        print("figures: " + ", ".join(str(p) for p in paths))
+    print(f"log: {out / 'log.csv'}; metrics: {out / 'metrics.json'}")
+    return 0 if result.completed and not touched else 1

@@ -1,0 +1,66 @@
+"""ArduCopter parameters that bound what GUIDED velocity control can do, and their SI meaning.
+
+Units are ArduPilot's (cm/s, cm/s/s, centidegrees, m/s/s/s, s), as PARAM_VALUE reports them.
+ArduCopter's GUIDED velocity mode does not clamp the commanded velocity to WPNAV_SPEED*; it shapes
+it with the acceleration and jerk limits (WPNAV_ACCEL, WPNAV_ACCEL_Z, PSC_JERK_*), and ANGLE_MAX
+bounds the lean angle, hence the reachable horizontal speed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from terrafollow.errors import ConfigurationError
+from terrafollow.vehicle.params import VehicleParams
+
+# ArduCopter 4.x defaults, in ArduPilot units.
+ARDUCOPTER_DEFAULTS: dict[str, float] = {
+    "WPNAV_SPEED": 1000.0,      # cm/s
+    "WPNAV_SPEED_UP": 250.0,    # cm/s
+    "WPNAV_SPEED_DN": 150.0,    # cm/s
+    "WPNAV_ACCEL": 250.0,       # cm/s/s
+    "WPNAV_ACCEL_Z": 100.0,     # cm/s/s
+    "ANGLE_MAX": 3000.0,        # centidegrees
+    "PSC_JERK_Z": 5.0,          # m/s/s/s
+    "PSC_JERK_XY": 5.0,         # m/s/s/s
+    "GUID_TIMEOUT": 3.0,        # s
+    "LAND_SPEED": 50.0,         # cm/s
+    "RTL_ALT": 1500.0,          # cm
+    "DISARM_DELAY": 10.0,       # s
+    "BATT_CAPACITY": 5000.0,    # mAh
+    "BATT_LOW_VOLT": 14.0,      # V (4S)
+}
+
+# Parameters ``fly`` reads to configure its prediction and pre-flight check.
+LIMIT_PARAMS: tuple[str, ...] = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL",
+                                 "WPNAV_ACCEL_Z", "ANGLE_MAX", "PSC_JERK_Z", "PSC_JERK_XY", "GUID_TIMEOUT")
+
+# ArduPilot name -> (VehicleParams field, factor from ArduPilot unit to SI).
+_TO_VEHICLE: dict[str, tuple[str, float]] = {
+    "WPNAV_SPEED_UP": ("wpnav_speed_up_mps", 0.01),
+    "WPNAV_SPEED_DN": ("wpnav_speed_dn_mps", 0.01),
+    "WPNAV_ACCEL_Z": ("wpnav_accel_z_mps2", 0.01),
+    "WPNAV_ACCEL": ("wpnav_accel_mps2", 0.01),
+    "PSC_JERK_Z": ("psc_jerk_z_mps3", 1.0),
+    "PSC_JERK_XY": ("psc_jerk_xy_mps3", 1.0),
+    "ANGLE_MAX": ("angle_max_deg", 0.01),
+    "GUID_TIMEOUT": ("guid_timeout_s", 1.0),
+}
+
+
+def vehicle_params_from_autopilot(params: dict[str, float], base: VehicleParams | None = None) -> VehicleParams:
+    """A :class:`VehicleParams` whose autopilot limits are the autopilot's (ArduPilot units in
+    ``params``; names absent keep ``base``'s value). Raises ConfigurationError naming a bad value."""
+    base = base or VehicleParams()
+    changes: dict[str, float] = {}
+    for name, (field, factor) in _TO_VEHICLE.items():
+        if name in params:
+            value = float(params[name])
+            if not math.isfinite(value) or value <= 0:
+                raise ConfigurationError(f"autopilot parameter {name} = {value!r} cannot describe a flight")
+            changes[field] = value * factor
+    try:
+        return dataclasses.replace(base, **changes)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"autopilot parameters: {exc}") from None

@@ -1,0 +1,25 @@
+"""Bytes -> text for the text formats, with errors naming the line of the first bad byte."""
+
+from __future__ import annotations
+
+from terrafollow.errors import MissionError
+
+
+def _line_of(data: bytes, offset: int) -> int:
+    return data.count(b"\n", 0, offset) + 1
+
+
+def decode_text(data: bytes, path: str, what: str) -> str:
+    """UTF-8 text of ``data`` (a leading BOM is dropped); MissionError for binary or non-UTF-8 bytes.
+
+    ``what`` names the expected format in the message ("QGC WPL text", "JSON plan", ...).
+    """
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise MissionError(f"binary data (NUL byte at offset {nul}), not a {what} file", path=path, location=f"line {_line_of(data, nul)}")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise MissionError(
+            f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}), not a {what} file",
+            path=path, location=f"line {_line_of(data, exc.start)}") from None

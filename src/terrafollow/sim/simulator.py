@@ -1,0 +1,303 @@
+"""Fly a mission over a DEM in simulation: controller + vehicle model + terrain, composed.
+
+One loop serves one vehicle or a whole batch (arrays of shape (N,)): every control period
+Ts the vehicle's sensors are read, the controller computes a command from them, the command
+is handed to the vehicle as a GUIDED velocity setpoint, and the vehicle model integrates to
+the next period. The true state (not the sensed one) is what the log and the metrics show.
+
+Heights are in the DEM's vertical datum throughout. The vehicle starts hovering at the
+wanted AGL above the first waypoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from terrafollow.control import ControllerParams, Observation, Route, TerrainFollowingController
+from terrafollow.errors import TerrafollowError
+from terrafollow.geodesy import LocalFrame
+from terrafollow.sim.log import COLUMN_NAMES, FlightLog
+from terrafollow.vehicle import Multicopter, VehicleParams
+
+if TYPE_CHECKING:
+    from terrafollow.mission import Mission
+    from terrafollow.terrain import Terrain
+
+_RECORDED = tuple(n for n in COLUMN_NAMES if n not in ("lat_deg", "lon_deg"))
+
+
+class SimulationError(TerrafollowError):
+    """The simulated vehicle left the DEM, or the scenario cannot be flown."""
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    """Per-vehicle figures accumulated during a run; arrays of shape (N,).
+
+    AGL error is true AGL minus wanted AGL (m); ``error_*`` is the controller's error
+    (reference - sensed altitude, m), as the paper's Tables 1 and 3 report. Distances in m,
+    times in s, energy in J.
+    """
+
+    agl_error_mean_m: NDArray[np.float64]
+    agl_error_std_m: NDArray[np.float64]
+    agl_error_rms_m: NDArray[np.float64]
+    agl_error_max_abs_m: NDArray[np.float64]
+    error_mean_m: NDArray[np.float64]
+    error_std_m: NDArray[np.float64]
+    min_agl_m: NDArray[np.float64]
+    time_below_half_agl_s: NDArray[np.float64]
+    horizontal_distance_m: NDArray[np.float64]
+    vertical_distance_m: NDArray[np.float64]
+    flight_time_s: NDArray[np.float64]
+    energy_j: NDArray[np.float64]
+    completed: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Outcome of :func:`simulate_batch`.
+
+    ``columns`` maps each :data:`~terrafollow.sim.log.COLUMNS` name (except lat/lon, derived on
+    demand) to an array (T, N); ``active`` (T, N) is false once a vehicle has completed.
+    Empty when the run was made with ``record=False``.
+    """
+
+    frame: LocalFrame
+    summary: BatchSummary
+    columns: dict[str, NDArray[np.float64]] = field(repr=False)
+    active: NDArray[np.bool_] = field(repr=False)
+
+    @property
+    def n(self) -> int:
+        return int(self.summary.completed.shape[0])
+
+    def log(self, i: int = 0) -> FlightLog:
+        """Vehicle ``i``'s log up to and including the period it completed, as a :class:`FlightLog`."""
+        if not self.columns:
+            raise SimulationError("this run was made with record=False: no log was kept")
+        rows = np.flatnonzero(self.active[:, i])
+        end = int(rows[-1]) + 2 if rows.size else 1
+        end = min(end, self.active.shape[0])
+        data = {k: v[:end, i].astype(float) for k, v in self.columns.items()}
+        lat, lon = self.frame.to_geodetic(data["east_m"], data["north_m"])
+        return FlightLog(lat_deg=np.atleast_1d(lat), lon_deg=np.atleast_1d(lon), **data)
+
+
+def terrain_ground(terrain: Terrain, frame: LocalFrame):
+    """Ground function for the controller: DEM heights at local points, (heights, valid)."""
+    def ground(east_m: NDArray[np.float64], north_m: NDArray[np.float64]):
+        return terrain.heights_local_m(frame, east_m, north_m, with_mask=True)
+    return ground
+
+
+def constant_ground(height_m: float):
+    """Ground function of a plain autopilot: the take-off ground height everywhere (no adjustment)."""
+    def ground(east_m: NDArray[np.float64], north_m: NDArray[np.float64]):
+        shape = np.shape(east_m)
+        return np.full(shape, height_m), np.ones(shape, bool)
+    return ground
+
+
+def default_max_time_s(route: Route, params: ControllerParams) -> float:
+    """A generous time limit: the route at a tenth of the commanded speed, plus 5 minutes."""
+    speed = float(np.min(np.asarray(params.max_v_hor_mps, float)))
+    return 300.0 + 10.0 * route.length_m / max(speed, 0.5)
+
+
+def simulate_batch(
+    terrain: Terrain,
+    mission: Mission,
+    params: ControllerParams,
+    vehicle: VehicleParams | None = None,
+    *,
+    n: int = 1,
+    adjust: bool = True,
+    max_time_s: float | None = None,
+    seed: int | None = 0,
+    record: bool = True,
+    progress: bool = False,
+) -> BatchResult:
+    """Fly ``mission`` over ``terrain`` with N vehicles at once.
+
+    Parameters
+    ----------
+    terrain, mission : the DEM and the route (navigation waypoints in order).
+    params : controller parameters; array-valued fields give each vehicle its own value (N,).
+    vehicle : vehicle model parameters (default: the calibrated ArduCopter quad).
+    n : number of vehicles, N.
+    adjust : False flies a plain autopilot holding the take-off altitude (the paper's
+        "without adjustment" run); the vehicle flies through terrain, which the log shows.
+    max_time_s : stop after this simulated time even if not complete (default from route length).
+    seed : seed of the sensor-noise generator (None: fresh entropy).
+    record : keep every row (needed for logs and figures); False keeps only the summary.
+    progress : show a progress bar of simulated time on stderr.
+    """
+    vehicle = vehicle or VehicleParams()
+    frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
+    route = Route.from_mission(mission, frame)
+    try:
+        home_ground_m = terrain.height_m(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
+    except TerrafollowError as exc:
+        raise SimulationError(f"{mission.path}: first waypoint: {exc}") from None
+    ground = terrain_ground(terrain, frame) if adjust else constant_ground(home_ground_m)
+    ctrl = TerrainFollowingController(params, route, ground, n=n)
+    target_agl = np.broadcast_to(np.asarray(params.target_agl_m, float), (n,))
+    start = np.zeros((n, 3))
+    start[:, 2] = home_ground_m + target_agl
+    veh = Multicopter(vehicle, start)
+    rng = np.random.default_rng(seed)
+    period = params.period_s
+    limit_s = default_max_time_s(route, params) if max_time_s is None else float(max_time_s)
+    steps = int(np.ceil(limit_s / period))
+
+    rows: dict[str, list[NDArray[np.float64]]] = {k: [] for k in _RECORDED} if record else {}
+    active_rows: list[NDArray[np.bool_]] = []
+    acc = _Accumulator(n, target_agl)
+    bar = _progress(progress, route.length_m)
+    active = np.ones(n, bool)
+    pos = veh.position_m
+    try:
+        for k in range(steps):
+            sensed = veh.sense(rng)
+            cmd = ctrl.step(Observation(sensed.position_m[:, 0], sensed.position_m[:, 1], sensed.alt_m))
+            v_cmd = np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps])
+            veh.set_velocity_command(v_cmd)
+            pos = veh.position_m
+            under, valid = terrain.heights_local_m(frame, pos[:, 0], pos[:, 1], with_mask=True)
+            if not np.all(valid[active]):
+                i = int(np.flatnonzero(active & ~valid)[0])
+                lat, lon = frame.to_geodetic(pos[i, 0], pos[i, 1])
+                raise SimulationError(
+                    f"{mission.path}: vehicle {i} at t={k * period:.1f} s flew over ground the DEM does not cover "
+                    f"or a void (lat {float(lat):.6f}, lon {float(lon):.6f}); run `terrafollow check` first")
+            agl = pos[:, 2] - under
+            acc.add(active, agl, cmd.error_m, veh.velocity_mps, period)
+            if record:
+                vel = veh.velocity_mps
+                values = {
+                    "t_s": np.full(n, k * period), "east_m": pos[:, 0], "north_m": pos[:, 1],
+                    "ground_m": under, "alt_m": pos[:, 2], "agl_m": agl, "error_m": cmd.error_m,
+                    "reference_m": cmd.reference_m, "v_cmd_east_mps": cmd.v_east_mps,
+                    "v_cmd_north_mps": cmd.v_north_mps, "v_cmd_up_mps": cmd.v_up_mps,
+                    "v_east_mps": vel[:, 0], "v_north_mps": vel[:, 1], "v_up_mps": vel[:, 2],
+                    "power_w": veh.power_w, "energy_j": veh.energy_j,
+                    "waypoint_index": cmd.waypoint_index.astype(float),
+                    "horizontal_stop": cmd.horizontal_stop.astype(float), "cross_track_m": cmd.cross_track_m,
+                }
+                for key in _RECORDED:
+                    rows[key].append(np.array(values[key], dtype=float))
+                active_rows.append(active.copy())
+            active = active & ~cmd.complete
+            acc.finish(cmd.complete, k * period)
+            if not np.any(active):
+                break
+            e0 = veh.energy_j.copy()
+            veh.advance(period)
+            acc.energy_j += np.where(active, veh.energy_j - e0, 0.0)
+            if bar is not None:
+                bar.update(min(float(acc.hdist[0]), bar.total) - bar.n)
+    finally:
+        if bar is not None:
+            bar.close()
+    acc.finish(active, steps * period, timed_out=True)
+    columns = {k: np.stack(v) for k, v in rows.items()} if record else {}
+    active_arr = np.stack(active_rows) if record else np.zeros((0, n), bool)
+    return BatchResult(frame=frame, summary=acc.summary(), columns=columns, active=active_arr)
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One simulated flight: its log, summary figures (scalars) and whether it completed."""
+
+    log: FlightLog
+    summary: BatchSummary
+    completed: bool
+    frame: LocalFrame
+
+
+def simulate(terrain: Terrain, mission: Mission, params: ControllerParams | None = None,
+             vehicle: VehicleParams | None = None, *, adjust: bool = True, max_time_s: float | None = None,
+             seed: int | None = 0, progress: bool = False) -> SimulationResult:
+    """Fly ``mission`` with one vehicle; see :func:`simulate_batch` for the parameters."""
+    params = params or ControllerParams()
+    for name in ("target_agl_m", "kp", "kd", "look_ahead_m", "max_v_ver_mps", "max_v_hor_mps"):
+        if np.ndim(getattr(params, name)) != 0:
+            raise SimulationError(f"simulate flies one vehicle: {name} must be a scalar (use simulate_batch)")
+    result = simulate_batch(terrain, mission, params, vehicle, n=1, adjust=adjust, max_time_s=max_time_s,
+                            seed=seed, record=True, progress=progress)
+    return SimulationResult(log=result.log(0), summary=result.summary,
+                            completed=bool(result.summary.completed[0]), frame=result.frame)
+
+
+class _Accumulator:
+    """Running per-vehicle sums for :class:`BatchSummary`, updated once per period."""
+
+    def __init__(self, n: int, target_agl_m: NDArray[np.float64]) -> None:
+        self.target = target_agl_m
+        self.count = np.zeros(n)
+        self.sum = np.zeros(n)
+        self.sq = np.zeros(n)
+        self.err_count = np.zeros(n)
+        self.err_sum = np.zeros(n)
+        self.err_sq = np.zeros(n)
+        self.max_abs = np.zeros(n)
+        self.min_agl = np.full(n, np.inf)
+        self.below_half_s = np.zeros(n)
+        self.hdist = np.zeros(n)
+        self.vdist = np.zeros(n)
+        self.energy_j = np.zeros(n)
+        self.flight_time_s = np.full(n, np.nan)
+        self.completed = np.zeros(n, bool)
+
+    def add(self, active, agl, error, velocity, period_s) -> None:
+        dev = agl - self.target
+        w = active.astype(float)
+        self.count += w
+        self.sum += w * dev
+        self.sq += w * dev * dev
+        self.max_abs = np.where(active, np.maximum(self.max_abs, np.abs(dev)), self.max_abs)
+        self.min_agl = np.where(active, np.minimum(self.min_agl, agl), self.min_agl)
+        self.below_half_s += w * (agl < 0.5 * self.target) * period_s
+        finite = active & np.isfinite(error)
+        e = np.where(finite, error, 0.0)
+        self.err_count += finite
+        self.err_sum += e
+        self.err_sq += e * e
+        # distance flown over the period, from the velocity at its start
+        self.hdist += w * np.hypot(velocity[:, 0], velocity[:, 1]) * period_s
+        self.vdist += w * np.abs(velocity[:, 2]) * period_s
+
+    def finish(self, done, t_s, timed_out: bool = False) -> None:
+        new = done & np.isnan(self.flight_time_s)
+        self.flight_time_s = np.where(new, t_s, self.flight_time_s)
+        if not timed_out:
+            self.completed |= new
+
+    def summary(self) -> BatchSummary:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.sum / self.count
+            std = np.sqrt(np.maximum(self.sq / self.count - mean**2, 0.0))
+            rms = np.sqrt(self.sq / self.count)
+            emean = self.err_sum / self.err_count
+            estd = np.sqrt(np.maximum(self.err_sq / self.err_count - emean**2, 0.0))
+        return BatchSummary(
+            agl_error_mean_m=mean, agl_error_std_m=std, agl_error_rms_m=rms, agl_error_max_abs_m=self.max_abs,
+            error_mean_m=emean, error_std_m=estd, min_agl_m=self.min_agl, time_below_half_agl_s=self.below_half_s,
+            horizontal_distance_m=self.hdist, vertical_distance_m=self.vdist, flight_time_s=self.flight_time_s,
+            energy_j=self.energy_j, completed=self.completed.copy(),
+        )
+
+
+def _progress(enabled: bool, route_length_m: float):
+    """Progress bar over the route length flown by vehicle 0, on stderr."""
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=round(route_length_m, 1), unit="m", desc="simulating", leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} m [{elapsed}<{remaining}]")

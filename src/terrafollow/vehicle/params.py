@@ -1,0 +1,117 @@
+"""Parameters of the simulated multicopter, named after the ArduCopter parameters they stand for.
+
+ArduPilot stores speeds in cm/s, accelerations in cm/s/s and jerks in m/s/s/s (PSC_JERK_*); here
+everything is SI (m/s, m/s^2, m/s^3, s, kg, m, W). Defaults are ArduCopter 4.x defaults and a
+3 kg quadcopter (the airframe of the SITL figures the tests reproduce).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from terrafollow.errors import ConfigurationError
+
+GRAVITY_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """One multicopter under ArduCopter GUIDED velocity control (SI units).
+
+    Autopilot (AC_PosControl / AC_WPNav), ArduPilot name in brackets, ArduPilot unit -> SI:
+
+    - ``wpnav_speed_up_mps`` [WPNAV_SPEED_UP 250 cm/s]: climb rate above which the vertical
+      acceleration and jerk limits are raised by the overspeed gain (not a clamp in GUIDED).
+    - ``wpnav_speed_dn_mps`` [WPNAV_SPEED_DN 150 cm/s]: same for descent.
+    - ``wpnav_accel_z_mps2`` [WPNAV_ACCEL_Z 100 cm/s/s]: vertical acceleration limit.
+    - ``psc_jerk_z_mps3`` [PSC_JERK_Z 5 m/s/s/s]: vertical jerk limit.
+    - ``wpnav_accel_mps2`` [WPNAV_ACCEL 250 cm/s/s]: horizontal acceleration limit.
+    - ``psc_jerk_xy_mps3`` [PSC_JERK_XY 5 m/s/s/s]: horizontal jerk limit.
+    - ``angle_max_deg`` [ANGLE_MAX 3000 cdeg]: lean-angle limit; with drag it sets the top speed.
+    - ``guid_timeout_s`` [GUID_TIMEOUT 3 s]: without a new command for this long the vehicle brakes.
+    - ``psc_posxy_p``, ``psc_velxy_p``, ``psc_posz_p``, ``psc_velz_p`` [PSC_POSXY_P 1, PSC_VELXY_P 2,
+      PSC_POSZ_P 1, PSC_VELZ_P 5]: tracking gains of the position controller (1/s). The velocity
+      integrators are modelled as converged: they cancel drag exactly.
+    - ``atc_input_tc_s`` [ATC_INPUT_TC 0.15 s]: attitude (hence horizontal thrust) response time
+      constant, a first-order lag.
+    - ``thrust_time_constant_s``: vertical thrust response (motor spin-up plus PSC_ACCZ filters),
+      first-order lag, 0.05 s.
+    - ``command_latency_s``: a velocity command acts this long after it is sent (MAVLink link and
+      autopilot scheduling), 0.05 s; with the jerk-limited lead-in it gives the SITL onset (5 % of a
+      vertical step after ~0.4 s).
+
+    Airframe:
+
+    - ``mass_kg``; ``drag_area_m2`` (C_d * A, horizontal) and ``drag_area_up_m2`` (vertical):
+      quadratic drag per axis, D = rho/2 * CdA * v|v|. The horizontal figure (0.278 m^2) is fitted
+      to the SITL lean-limited top speed (9.96 m/s near 150 m AMSL, 11.6 m/s at 3000 m) and
+      includes rotor H-force, hence larger than the fuselage alone. The vertical one (0.1 m^2) is
+      an assumption (no SITL figure constrains it).
+
+    Energy (see ``terrafollow.vehicle.energy``): ``rotor_count``, ``rotor_radius_m``,
+    ``figure_of_merit`` (hover ideal/actual rotor power), ``induced_power_factor`` (kappa),
+    ``tip_speed_mps``, ``motor_efficiency`` (motor + ESC, electrical -> shaft), ``avionics_power_w``.
+
+    Sensors: ``gnss_noise_m`` (1-sigma per horizontal axis, GNSS, 0.3 m), ``baro_noise_m``
+    (1-sigma of the altitude estimate, 0.1 m); noise is drawn only when ``sense`` gets a generator.
+    The altitude the controller reads is the true altitude ``sensing_delay_s`` (0.1 s: telemetry
+    and EKF output delay) ago, low-passed with time constant ``sensing_lag_s`` (0.3 s: baro/EKF
+    smoothing). Both were calibrated against the SITL PD-loop step responses (limit cycle of the
+    paper's gains: 0.32 m peak-to-peak, period 1.9 s).
+
+    Simulation: ``physics_dt_s``, the integration step (0.05 s, four per 200 ms command period;
+    the shaping laws are continuous-time and the calibrated figures change < 3 % against 0.01 s,
+    see tests). Latency and delay act on this step grid.
+    """
+
+    wpnav_speed_up_mps: float = 2.5
+    wpnav_speed_dn_mps: float = 1.5
+    wpnav_accel_z_mps2: float = 1.0
+    psc_jerk_z_mps3: float = 5.0
+    wpnav_accel_mps2: float = 2.5
+    psc_jerk_xy_mps3: float = 5.0
+    angle_max_deg: float = 30.0
+    guid_timeout_s: float = 3.0
+    psc_posxy_p: float = 1.0
+    psc_velxy_p: float = 2.0
+    psc_posz_p: float = 1.0
+    psc_velz_p: float = 5.0
+    atc_input_tc_s: float = 0.15
+    thrust_time_constant_s: float = 0.05
+    mass_kg: float = 3.0
+    drag_area_m2: float = 0.278
+    drag_area_up_m2: float = 0.1
+    rotor_count: int = 4
+    rotor_radius_m: float = 0.127
+    figure_of_merit: float = 0.65
+    induced_power_factor: float = 1.15
+    tip_speed_mps: float = 140.0
+    motor_efficiency: float = 0.85
+    avionics_power_w: float = 15.0
+    gnss_noise_m: float = 0.3
+    baro_noise_m: float = 0.1
+    sensing_delay_s: float = 0.1
+    sensing_lag_s: float = 0.3
+    command_latency_s: float = 0.05
+    physics_dt_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value):
+                raise ConfigurationError(f"VehicleParams.{f.name} must be finite, got {value!r}")
+            non_negative = f.name in ("gnss_noise_m", "baro_noise_m", "sensing_delay_s", "sensing_lag_s", "command_latency_s", "avionics_power_w",
+                                      "thrust_time_constant_s", "atc_input_tc_s", "drag_area_up_m2")
+            if value < 0 or (value == 0 and not non_negative):
+                raise ConfigurationError(f"VehicleParams.{f.name} must be {'>= 0' if non_negative else '> 0'}, "
+                                         f"got {value!r}")
+        if not 0 < self.angle_max_deg < 80:
+            raise ConfigurationError(f"VehicleParams.angle_max_deg must be in (0, 80), got {self.angle_max_deg!r}")
+        if not 0 < self.figure_of_merit < 1 or not 0 < self.motor_efficiency <= 1:
+            raise ConfigurationError("VehicleParams.figure_of_merit and motor_efficiency must lie in (0, 1]")
+        if 1.0 / self.figure_of_merit < self.induced_power_factor:
+            raise ConfigurationError("VehicleParams: 1/figure_of_merit must be >= induced_power_factor "
+                                     "(profile power cannot be negative)")
+        if self.physics_dt_s > 0.2:
+            raise ConfigurationError(f"VehicleParams.physics_dt_s must be <= 0.2 s, got {self.physics_dt_s!r}")
