@@ -6,9 +6,10 @@ Run: ``.venv/bin/python benchmarks/bench_terrain.py`` (about a minute on 2 cores
    (linear, on the whole array in memory) and rasterio's ``DatasetReader.sample`` (nearest cell, one
    point at a time) on the same points of the same file (``../shared/data/dem/N37W004.hgt`` if present,
    else a generated GeoTIFF), with the largest height difference to SciPy;
-2. scalar latency of ``Terrain.height_m`` (cache warm) vs the same two, one point per call;
+2. scalar latency of ``Terrain.height_m`` (cache warm) vs the same two, one point per call; the
+   simulator's hot path ``heights_local_m`` for 1000 vehicles per call; ``max_height_m`` per point;
 3. peak memory while querying every block of a generated 8000 x 8000 float32 tiled GeoTIFF (256 MB),
-   measured in a fresh subprocess: peak RSS (ru_maxrss) minus RSS after a warm-up on a tiny raster
+   measured in a fresh subprocess: peak RSS (VmHWM) minus RSS after a warm-up on a tiny raster
    (GDAL/PROJ initialisation is a fixed cost, printed separately), and tracemalloc's Python-heap peak;
    PASS if the growth stays under a quarter of the file size. The file is deleted afterwards.
 """
@@ -27,8 +28,10 @@ import numpy as np
 import rasterio
 from rasterio.transform import from_origin
 from rasterio.windows import Window
+from pyproj import Transformer
 from scipy.interpolate import RegularGridInterpolator
 
+from terrafollow.geodesy import LocalFrame
 from terrafollow.terrain import Terrain
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "dem" / "N37W004.hgt"
@@ -104,6 +107,18 @@ def bench_speed(path: Path) -> None:
         print(f"  rasterio DatasetReader.sample (nn) {t_s_rio * 1e6:10.2f}   ratio rasterio/terrafollow {t_s_rio / t_s_ours:6.1f}")
         print(f"  goal ~10 us per scalar query: {'PASS' if t_s_ours < 10e-6 else 'FAIL'}")
 
+        frame = LocalFrame(float(np.mean(lat)), float(np.mean(lon)))
+        east, north = frame.to_local(lat[:1000], lon[:1000])
+        t.heights_local_m(frame, east, north, with_mask=True)
+        t_local = best_of(lambda: t.heights_local_m(frame, east, north, with_mask=True), 20)
+        tr_local = Transformer.from_crs(frame.crs, "EPSG:4326", always_xy=True)
+        t_proj = best_of(lambda: tr_local.transform(east, north), 20)
+        print("simulator hot path, Terrain.heights_local_m on 1000 vehicles per call:")
+        print(f"  {t_local * 1e6:10.1f} us per call ({1000 / t_local:,.0f} points/s), of which pyproj's aeqd -> "
+              f"raster CRS transform {t_proj * 1e6:.1f} us; 1000 vehicles x 5 Hz uses {5 * t_local * 100:.2f} % of one core")
+        t_max = best_of(lambda: t.max_height_m(lat[:1000], lon[:1000], 50.0, with_mask=True), 3)
+        print(f"conservative Terrain.max_height_m, radius 50 m: {t_max * 1e6 / 1000:.1f} us per point (1000 points per call)")
+
 
 def make_big(path: Path) -> int:
     """Write a BIG_SIDE^2 float32 tiled uncompressed GeoTIFF (UTM) strip by strip; return its size, bytes."""
@@ -120,14 +135,17 @@ def make_big(path: Path) -> int:
 
 
 _CHILD = r"""
-import json, resource, sys
+import json, sys
 import numpy as np
 from pyproj import Transformer
+from terrafollow.geodesy import LocalFrame
 from terrafollow.terrain import Terrain
 path, small, cache, batches, trace = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5] == "1"
-def rss_kb():
+def status_kb(field):
     with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+        return next(int(line.split()[1]) for line in f if line.startswith(field + ":"))
+def rss_kb():
+    return status_kb("VmRSS")
 import_kb = rss_kb()
 tr = Transformer.from_crs("EPSG:25830", "EPSG:4326", always_xy=True)
 with Terrain.open(small) as w:                # warm-up: GDAL drivers, PROJ database, NumPy buffers
@@ -149,7 +167,8 @@ with Terrain.open(path, cache_bytes=cache) as t:
         t.height_m(float(lat[k]), float(lon[k]))
     cached = t.cache_nbytes
 peak_py = tracemalloc.get_traced_memory()[1] if trace else 0
-peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+# VmHWM: peak RSS of this process image. (ru_maxrss would carry the parent's peak across fork+exec.)
+peak_kb = status_kb("VmHWM")
 print(json.dumps({"points": n, "import_kb": import_kb, "base_kb": base_kb, "peak_kb": peak_kb,
                   "tracemalloc_peak": peak_py, "cache_nbytes": cached}))
 """

@@ -200,6 +200,8 @@ def test_cli_exit_codes(dem_path, tmp_path, capsys):
     assert main(["check", "--dem", str(dem_path), "--mission", str(out_of_dem), "--agl", "40"]) == 1
     out = capsys.readouterr().out
     assert "ERROR   outside-dem" in out and "REFUSED" in out
+    assert main(["check", "--dem", str(dem_path), "--mission", str(ok), "--agl", "130", "--speed", "8"]) == 1
+    assert "ERROR   agl-above-ceiling" in capsys.readouterr().out
     assert main(["check", "--dem", str(dem_path), "--mission", str(ok), "--agl", "-5"]) == 2
     assert main(["check", "--dem", str(tmp_path / "missing.tif"), "--mission", str(ok)]) == 2
 
@@ -221,3 +223,31 @@ def test_shared_missions_are_flyable_at_40m(dem, mission):
         assert not stops  # gentle ridge: at most 35 % slopes, 3.6 m/s at 10 m/s
     else:
         assert stops == {"stop-rule-climb", "stop-rule-descent"}  # mountain and canyon slopes above 45 %
+
+
+@pytest.mark.shared_data
+def test_preflight_bounds_bracket_a_simulated_calicanto_flight():
+    """The check's worst-case clearance and highest AGL bound hold for the simulated flight."""
+    from terrafollow.sim.simulator import simulate
+
+    mission = load_mission(shared_file("missions", "calicanto_rural.kml"))
+    with Terrain.open(shared_file("dem", "N39W001.hgt")) as t:
+        v = check_mission(t, mission, PreflightLimits(target_agl_m=40.0))
+        log = simulate(t, mission, ControllerParams(target_agl_m=40.0)).log
+    clearance = dict(next(f for f in v.reasons if f.code == "clearance-bound").figures)
+    ceiling = dict(next(f for f in v.reasons if f.code == "ceiling-bound").figures)
+    assert np.min(log.agl_m) >= clearance["min_clearance_bound_m"]
+    # the high-side bound is kept with the 5 m tracking margin (paper: 99.7 % of errors below 5 m)
+    assert np.max(log.agl_m) <= ceiling["max_agl_below_bound_m"] + 5.0
+
+
+@pytest.mark.shared_data
+def test_real_srtm_void_near_granada_is_refused():
+    """N37W004 has void cells at 37.30417 N, 3.5492-3.5475 W: a route across them is refused there."""
+    wps = tuple(Waypoint(37.30417, lon, 40.0, AltitudeFrame.TERRAIN, None, f"wp{i}")
+                for i, lon in enumerate((-3.56, -3.54)))
+    with Terrain.open(shared_file("dem", "N37W004.hgt")) as t:
+        v = check_mission(t, Mission(path="granada", waypoints=wps), PreflightLimits(target_agl_m=40.0))
+    void = next(f for f in v.errors if f.code == "dem-void")
+    # bilinear needs the void cell from one 3" cell (~74 m of longitude here) west of its centre
+    assert -3.5492 - 0.00084 - 1e-4 <= void.lon_deg <= -3.5492

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import socket
 import time
 
@@ -149,3 +148,27 @@ def test_signed_emulator_ignores_unsigned_commands(emu_client):
     c.ep.conn.disable_signing()  # same link, now unsigned: a GCS without the key
     assert c.ack(mavlink.MAV_CMD_DO_SET_MODE, 1, COPTER_MODES["LOITER"], wall_s=0.5) is None
     assert emu.mode == "GUIDED"
+
+
+def test_cli_rejects_bad_input_in_one_line(capsys):
+    from terrafollow.cli.main import main
+
+    assert main(["emulate", "--home", "north,south"]) == 2
+    assert "--home: expected LAT,LON" in capsys.readouterr().err
+    assert main(["emulate", "--home", "32.9,-98.1", "--param", "WPNAV_SPEED=fast"]) == 2
+    assert "WPNAV_SPEED=fast" in capsys.readouterr().err
+    assert main(["fly", "--connect", "tcp:127.0.0.1:9", "--mission", "m.plan"]) == 2
+    assert "fly needs --dem" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("emu_client", [{"airborne_agl_m": 30.0}], indirect=True)
+def test_tcp_server_accepts_the_next_ground_station_after_one_hangs_up(emu_client):
+    emu, first = emu_client
+    assert first.wait("HEARTBEAT") is not None
+    first.ep.close()
+    time.sleep(0.6)  # the emulator notices within 0.5 s
+    second = Client(int(emu.config.listen.rsplit(":", 1)[1]))
+    try:
+        assert second.wait("HEARTBEAT", 2.0) is not None
+    finally:
+        second.ep.close()

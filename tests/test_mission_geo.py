@@ -214,10 +214,10 @@ def test_gpx_errors(tmp_path, body, where, what):
 # ---------------------------------------------------------------- CSV
 
 def test_csv_aliases_agl_terrain_and_speed(tmp_path):
-    text = "# exported by a spreadsheet\nLatitude;Longitude;AGL_m;speed_mps;name\n39.4437;-0.5589;40;8;start\n39.41458;-0.55811;;;end\n"
+    text = "# exported by a spreadsheet\nLatitude;Longitude;AGL_m;speed_mps;name\n39,4437;-0,5589;40;8,5;start\n39.41458;-0.55811;;;end\n"
     m = load_mission(_write(tmp_path, "route.csv", text))
     assert [w.source for w in m.waypoints] == ["line 3", "line 4"]
-    assert (m.waypoints[0].alt_m, m.waypoints[0].alt_frame, m.waypoints[0].speed_mps) == (40.0, AltitudeFrame.TERRAIN, 8.0)
+    assert (m.waypoints[0].alt_m, m.waypoints[0].alt_frame, m.waypoints[0].speed_mps) == (40.0, AltitudeFrame.TERRAIN, 8.5)
     assert (m.waypoints[1].alt_m, m.waypoints[1].alt_frame, m.waypoints[1].speed_mps) == (None, AltitudeFrame.UNSPECIFIED, None)
 
 
@@ -328,3 +328,10 @@ def test_qgc_csv_export_is_read_as_mavlink_items(tmp_path):
     assert [w.alt_frame for w in m.waypoints] == [AltitudeFrame.RELATIVE, AltitudeFrame.RELATIVE, AltitudeFrame.TERRAIN]
     assert [w.speed_mps for w in m.waypoints] == [None, 7.0, 7.0]
     assert m.end_action is not None and m.end_action.value == "return_to_launch"
+
+
+def test_directory_and_extension_named_format(tmp_path):
+    with pytest.raises(MissionError, match="directory"):
+        load_mission(tmp_path, format="gpx")
+    path = _write(tmp_path, "route.dat", "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t0\t0\t0\t1\n1\t0\t3\t16\t0\t0\t0\t0\t39.44\t-0.56\t40\t1\n")
+    assert load_mission(path, format="waypoints").format == "wpl"

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from terrafollow.errors import MissionError
+from terrafollow.geodesy import path_length_m
 from terrafollow.mission import AltitudeFrame, EndAction, load_mission
 
 HOME = (39.4437, -0.5589, 241.3)
@@ -89,8 +90,8 @@ def test_qgc_plan_navigation_items_in_flight_order(tmp_path):
     assert m.format == "plan"
     assert [w.command for w in m.waypoints] == [22, 16, 16, 16, 16, 16, 16, 16]
     assert m.lat_deg.tolist() == [HOME[0], 39.4420, 39.4405, 39.4400, 39.4400, 39.4390, 39.4390, 39.4380]
-    assert m.waypoints[1].source == "item 2"
-    assert m.waypoints[3].source == "item 4 (survey) Items[1]"
+    assert m.waypoints[1].source == "item 3"
+    assert m.waypoints[3].source == "item 5 (survey) generated item 2"
     assert all(w.alt_frame is AltitudeFrame.RELATIVE for w in m.waypoints)
     assert [w.alt_m for w in m.waypoints] == [30, 40, 40, 60, 60, 60, 60, 45]
     assert m.home is not None and (m.home.lat_deg, m.home.lon_deg, m.home.alt_m) == HOME
@@ -117,10 +118,10 @@ def test_qgc_plan_fixed_wing_uses_cruise_speed(tmp_path):
 def test_qgc_plan_records_every_skipped_item(tmp_path):
     m = load_mission(_write(tmp_path, "survey.plan", full_plan()))
     skipped = dict(m.skipped)
-    assert set(skipped) == {"item 1", "item 4 (survey) Items[0]", "item 4 (survey) Items[5]", "item 6"}
-    assert "DO_CHANGE_SPEED" in skipped["item 1"] and "8" in skipped["item 1"]
-    assert "DO_SET_CAM_TRIGG_DIST" in skipped["item 4 (survey) Items[0]"]
-    assert "RETURN_TO_LAUNCH" in skipped["item 6"]
+    assert set(skipped) == {"item 2", "item 5 (survey) generated item 1", "item 5 (survey) generated item 6", "item 7"}
+    assert "DO_CHANGE_SPEED" in skipped["item 2"] and "8" in skipped["item 2"]
+    assert "DO_SET_CAM_TRIGG_DIST" in skipped["item 5 (survey) generated item 1"]
+    assert "RETURN_TO_LAUNCH" in skipped["item 7"]
 
 
 def test_qgc_plan_takeoff_without_position_is_not_a_waypoint_at_null_island(tmp_path):
@@ -134,7 +135,7 @@ def test_qgc_plan_takeoff_without_position_is_not_a_waypoint_at_null_island(tmp_
         assert [w.command for w in m.waypoints] == [16, 21]
         assert m.takeoff_alt_m == 25 and m.takeoff_alt_frame is AltitudeFrame.RELATIVE
         assert m.end_action is EndAction.LAND
-        assert "without a position" in dict(m.skipped)["item 0"]
+        assert "without a position" in dict(m.skipped)["item 1"]
 
 
 def test_qgc_plan_calc_above_terrain_keeps_planned_height_above_ground(tmp_path):
@@ -172,7 +173,7 @@ def test_qgc_plan_structure_scan_is_refused_not_dropped(tmp_path):
     scan = {"Altitude": 50, "complexItemType": "StructureScan", "Layers": 1, "StructureHeight": 25,
             "altitudeRelative": True, "polygon": [[39.44, -0.55], [39.44, -0.54], [39.43, -0.54]],
             "type": "ComplexItem", "version": 3}
-    with pytest.raises(MissionError, match=r"item 1.*StructureScan"):
+    with pytest.raises(MissionError, match=r"item 2.*StructureScan"):
         load_mission(_write(tmp_path, "scan.plan", _plan([_simple(16, 3, [0, 0, 0, None, 39.4, -0.5, 50], 1), scan])))
 
 
@@ -219,8 +220,9 @@ def test_wpl_do_jump_is_unrolled(tmp_path):
     m = load_mission(_write(tmp_path, "loop.waypoints", text))
     assert [w.source for w in m.waypoints] == [
         "line 3", "line 4", "line 3 (pass 2)", "line 4 (pass 2)", "line 3 (pass 3)", "line 4 (pass 3)", "line 6"]
-    one_loop = 2 * float(m.waypoints[0].lat_deg - m.waypoints[1].lat_deg) * 111_000
-    assert m.length_m > 2 * one_loop
+    a, b, end = (39.4420, -0.5589), (39.4410, -0.5580), (39.4400, -0.5589)
+    flown = [a, b, a, b, a, b, end]
+    assert m.length_m == pytest.approx(path_length_m([p[0] for p in flown], [p[1] for p in flown]), abs=1e-6)
 
 
 def test_wpl_120_has_no_home_line(tmp_path):
@@ -256,12 +258,12 @@ def test_wpl_errors_name_the_line(tmp_path, text, where, what):
     ({"fileType": "Mission", "mission": {"items": []}}, None, "fileType"),
     (_plan([{"autoContinue": True, "command": 178, "frame": 2, "params": [1, 5, -1, 0, 0, 0, 0], "type": "SimpleItem"}]),
      None, "no navigation waypoint"),
-    (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, -0.55], 1)]), "item 0", "7 values"),
-    (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, "east", 40], 1)]), "item 0", "param6"),
-    (_plan([_simple(16, 3, [0, 0, 0, None, 95.0, -0.55, 40], 1)]), "item 0", "latitude 95.0"),
+    (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, -0.55], 1)]), "item 1", "7 values"),
+    (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, "east", 40], 1)]), "item 1", "param6"),
+    (_plan([_simple(16, 3, [0, 0, 0, None, 95.0, -0.55, 40], 1)]), "item 1", "latitude 95.0"),
     (_plan([_simple(16, 3, [0, 0, 0, None, 0, 0, 40], 1)]), None, "no navigation waypoint"),
-    (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, None, 40], 1)]), "item 0", "incomplete position"),
-    (_plan([{"type": "Waypoint"}]), "item 0", "unknown mission item type"),
+    (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, None, 40], 1)]), "item 1", "incomplete position"),
+    (_plan([{"type": "Waypoint"}]), "item 1", "unknown mission item type"),
     (_plan([_simple(16, 3, [0, 0, 0, None, 39.44, -0.55, 40], 1)], home=(120.0, 0.5, 10)), "plannedHomePosition", "latitude"),
     (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "line 3", "binary"),
 ])
@@ -328,3 +330,9 @@ def test_do_change_speed_minus_two_returns_to_default(tmp_path):
         speed(-2), _simple(16, 3, [0, 0, 0, None, 39.4400, -0.5589, 40], 6),
     ])))
     assert [w.speed_mps for w in m.waypoints] == [9.0, 9.0, 5.0]
+
+
+def test_wpl_110_without_home_line_keeps_every_item(tmp_path):
+    text = "QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t39.4420\t-0.5589\t40\t1\n2\t0\t3\t16\t0\t0\t0\t0\t39.4410\t-0.5589\t40\t1\n"
+    m = load_mission(_write(tmp_path, "nohome.waypoints", text))
+    assert m.home is None and [w.source for w in m.waypoints] == ["line 2", "line 3"]

@@ -91,7 +91,10 @@ def test_identify_reads_a_mavlink_tlog(tmp_path, flight):
     _write_tlog(path, t, sensed + 600.0, cmd)  # AMSL altitude: the offset must not matter
     log = read_step_log(path)
     assert len(log.cmd_t_s) == len(t) and log.cmd_v_up_mps == pytest.approx(cmd, abs=1e-5)
-    _check(identify(log))
+    assert log.alt_m == pytest.approx(sensed + 600.0, abs=1e-3)
+    # replayed through the true model, the tlog's commands explain its altitudes down to the sensor noise
+    r = log.alt_m - replay(log, TRUE)
+    assert np.std(r) < 1.5 * TRUE.baro_noise_m
 
 
 def test_bad_logs_are_named(tmp_path):

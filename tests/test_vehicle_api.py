@@ -47,11 +47,25 @@ def test_sensed_altitude_lags_and_is_noisy_only_with_rng():
     assert true_alt - clean.alt_m[0] == pytest.approx(3.0 * lag_s, rel=0.02)
     np.testing.assert_array_equal(clean.position_m, veh.position_m)
     rng = np.random.default_rng(1)
-    samples = [veh.sense(rng) for _ in range(2000)]
+    samples = [veh.sense(rng) for _ in range(2000)]              # same instant: same altitude error
     alt_noise = np.array([s.alt_m[0] for s in samples]) - clean.alt_m[0]
     east_noise = np.array([s.position_m[0, 0] for s in samples]) - veh.position_m[0, 0]
-    assert alt_noise.std() == pytest.approx(prm.baro_noise_m, rel=0.1)
+    assert np.ptp(alt_noise) == 0.0
     assert east_noise.std() == pytest.approx(prm.gnss_noise_m, rel=0.1)
+
+
+def test_altitude_noise_is_correlated_in_time():
+    prm = VehicleParams()
+    veh = Multicopter(prm, np.zeros((200, 3)))
+    rng = np.random.default_rng(2)
+    errors = []
+    for _ in range(100):
+        errors.append(veh.sense(rng).alt_m - veh.sense().alt_m)
+        veh.advance(0.2)
+    e = np.array(errors)                                           # (T, N)
+    assert e.std() == pytest.approx(prm.baro_noise_m, rel=0.1)
+    lag1 = np.mean(e[1:] * e[:-1]) / np.mean(e * e)
+    assert lag1 == pytest.approx(np.exp(-0.2 / prm.baro_noise_tc_s), abs=0.05)
 
 
 def test_command_latency():
@@ -96,7 +110,36 @@ def test_bad_commands_and_durations_rejected():
 
 @pytest.mark.parametrize("field, value", [("mass_kg", 0.0), ("angle_max_deg", 90.0), ("physics_dt_s", 0.5),
                                           ("figure_of_merit", 1.2), ("wpnav_accel_z_mps2", float("nan")),
-                                          ("sensing_delay_s", -0.1)])
+                                          ("sensing_delay_s", -0.1), ("baro_noise_tc_s", 0.0)])
 def test_bad_params_rejected(field, value):
     with pytest.raises(ConfigurationError, match=field):
         replace(VehicleParams(), **{field: value})
+
+
+def test_uneven_advance_steps_give_the_same_sensed_altitude():
+    """The sensing delay is kept in time, not in steps: odd ``advance`` durations do not shift it."""
+    prm = VehicleParams()
+    a = Multicopter(prm, [[0.0, 0.0, 100.0]])
+    b = Multicopter(prm, [[0.0, 0.0, 100.0]])
+    for _ in range(20):
+        a.set_velocity_command(np.array([[0.0, 0.0, 3.0]]))
+        b.set_velocity_command(np.array([[0.0, 0.0, 3.0]]))
+        a.advance(0.2)
+        for d in (0.07, 0.03, 0.1):
+            b.advance(d)
+    assert b.time_s == pytest.approx(a.time_s)
+    assert b.sense().alt_m[0] == pytest.approx(a.sense().alt_m[0], abs=0.05)
+
+
+def test_top_speed_does_not_depend_on_heading():
+    """Drag acts on the horizontal airspeed vector: flying diagonally is not faster than due north."""
+    prm = VehicleParams()
+    speeds = []
+    for heading_deg in (0.0, 37.0, 45.0):
+        h = np.radians(heading_deg)
+        veh = Multicopter(prm, [[0.0, 0.0, 900.0]])
+        for _ in range(150):
+            veh.set_velocity_command(np.array([[15.0 * np.sin(h), 15.0 * np.cos(h), 0.0]]))
+            veh.advance(0.2)
+        speeds.append(np.hypot(*veh.velocity_mps[0, :2]))
+    np.testing.assert_allclose(speeds, float(max_level_speed_mps(prm, 900.0)), rtol=0.01)

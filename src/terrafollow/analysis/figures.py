@@ -36,40 +36,41 @@ def _new_figure(width_in: float = 9.0, height_in: float = 4.8) -> Figure:
     return fig
 
 
-def _shade_stops(ax, t_s: np.ndarray, stop: np.ndarray, label: str = "horizontal stop") -> None:
-    """Grey spans where the stop rule held horizontal speed at 0."""
+def _stop_strip(ax, t_s: np.ndarray, stop: np.ndarray, y0: float, y1: float) -> None:
+    """A strip between y0 and y1 filled where the stop rule held horizontal speed at 0."""
     on = np.asarray(stop) > 0.5
-    if not np.any(on):
-        return
-    edges = np.diff(np.concatenate(([0], on.astype(np.int8), [0])))
-    for k, (a, b) in enumerate(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))):
-        t_end = t_s[b] if b < len(t_s) else t_s[-1]
-        ax.axvspan(t_s[a], t_end, color="0.85", lw=0, zorder=0, label=label if k == 0 else None)
+    if np.any(on):
+        ax.fill_between(t_s, y0, y1, where=on, step="post", color="#e39b2d", alpha=0.8, lw=0,
+                        label=f"horizontal stop ({100 * np.mean(on):.0f} % of samples)")
 
 
 def altitude_figure(log: FlightLog, target_agl_m: float, band_m: float = PAPER_BAND_M,
                     datum: str = "DEM datum", title: str | None = None) -> Figure:
-    """(a) Altitude of the UAV and the terrain below it vs time (m in ``datum``).
-
-    The shaded band is ground + target +- ``band_m``; the dashed line ground + target.
+    """(a) Altitude of the UAV and the terrain below it vs time (m in ``datum``), and below it the
+    height above ground (m) against the wanted AGL +- ``band_m``, readable even over 1000 m of relief.
     """
-    fig = _new_figure()
-    ax = fig.add_subplot()
+    fig = _new_figure(9.0, 6.0)
+    ax, ax_agl = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1.3))
     t = log.t_s
     floor = float(np.min(log.ground_m)) - 0.05 * float(np.ptp(log.alt_m) + 1.0)
     ax.fill_between(t, floor, log.ground_m, color=_TERRAIN, alpha=0.35, lw=0)
     ax.plot(t, log.ground_m, color=_TERRAIN, lw=1.4, label="terrain (DEM)")
-    ax.fill_between(t, log.ground_m + target_agl_m - band_m, log.ground_m + target_agl_m + band_m,
-                    color=_TARGET, alpha=0.18, lw=0, label=f"wanted AGL {target_agl_m:g} ± {band_m:g} m")
-    ax.plot(t, log.ground_m + target_agl_m, color=_TARGET, lw=0.9, ls="--")
+    ax.plot(t, log.ground_m + target_agl_m, color=_TARGET, lw=0.9, ls="--", label=f"terrain + {target_agl_m:g} m")
     ax.plot(t, log.alt_m, color=_UAV, lw=1.6, label="UAV altitude")
     ax.set_ylim(bottom=floor)
     ax.set_xlim(t[0], t[-1])
-    ax.set_xlabel("time (s)")
     ax.set_ylabel(f"altitude (m, {datum})")
     ax.set_title(title or "UAV altitude and terrain profile")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=9)
+    ax_agl.axhspan(target_agl_m - band_m, target_agl_m + band_m, color=_TARGET, alpha=0.18, lw=0,
+                   label=f"wanted {target_agl_m:g} ± {band_m:g} m")
+    ax_agl.axhline(target_agl_m, color=_TARGET, lw=0.9, ls="--")
+    ax_agl.plot(t, log.agl_m, color=_UAV, lw=1.0, label="UAV height above ground")
+    ax_agl.set_xlabel("time (s)")
+    ax_agl.set_ylabel("AGL (m)")
+    ax_agl.grid(True, alpha=0.3)
+    ax_agl.legend(loc="upper right", fontsize=8, ncols=2)
     return fig
 
 
@@ -98,19 +99,19 @@ def vertical_speed_figure(log: FlightLog, max_v_ver_mps: float, title: str | Non
     """(c) Actual and commanded vertical speed (m/s, up positive) vs time with the +-limit lines."""
     fig = _new_figure(9.0, 4.2)
     ax = fig.add_subplot()
-    _shade_stops(ax, log.t_s, log.horizontal_stop)
-    ax.plot(log.t_s, log.v_cmd_up_mps, color="0.45", lw=0.8, ls=":", label="commanded")
-    ax.plot(log.t_s, log.v_up_mps, color=_UAV, lw=1.2, label="actual")
+    _stop_strip(ax, log.t_s, log.horizontal_stop, 1.1 * max_v_ver_mps, 1.25 * max_v_ver_mps)
+    ax.plot(log.t_s, log.v_cmd_up_mps, color="0.55", lw=0.5, alpha=0.6, label="commanded")
+    ax.plot(log.t_s, log.v_up_mps, color=_UAV, lw=1.1, label="actual")
     for sign in (1, -1):
         ax.axhline(sign * max_v_ver_mps, color=_NO_ADJ, lw=1.0, ls="--",
                    label=f"±max_v_ver = {max_v_ver_mps:g} m/s" if sign > 0 else None)
     ax.set_xlim(log.t_s[0], log.t_s[-1])
-    ax.set_ylim(-1.25 * max_v_ver_mps, 1.25 * max_v_ver_mps)
+    ax.set_ylim(-1.25 * max_v_ver_mps, 1.3 * max_v_ver_mps)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("vertical speed (m/s, up +)")
     ax.set_title(title or "Vertical speed of the UAV")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower left", fontsize=9, ncols=4)
+    fig.legend(loc="outside lower center", fontsize=9, ncols=4)
     return fig
 
 

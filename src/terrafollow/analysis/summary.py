@@ -39,7 +39,13 @@ def format_metrics(m: FlightMetrics, title: str = "Flight metrics") -> str:
     return "\n".join(lines)
 
 
-def _diff(a: float, b: float) -> str:
+# rows whose relative difference means something (the paper's Table 2: distances, time, energy)
+_RELATIVE = {"horizontal_distance_m", "vertical_distance_m", "flight_time_s", "energy_j", "energy_wh"}
+
+
+def _diff(attr: str, a: float, b: float) -> str:
+    if attr not in _RELATIVE:
+        return f"{b - a:+.3g}"
     if a == 0:
         return "-" if b == 0 else "n/a"
     return f"{100.0 * (b - a) / abs(a):+.2f}%"
@@ -47,13 +53,17 @@ def _diff(a: float, b: float) -> str:
 
 def format_comparison(without: FlightMetrics, with_: FlightMetrics,
                       contacts: tuple[GroundContact, ...] = (), title: str = "With vs without altitude adjustment") -> str:
-    """Side-by-side table like the paper's Table 2, plus where the unadjusted flight hit the ground."""
+    """Side-by-side table like the paper's Table 2, plus where the unadjusted flight hit the ground.
+
+    The difference column is relative (%) for distances, flight time and energy, absolute
+    (with - without, in the row's unit) for errors, heights and durations of conditions.
+    """
     width = max(len(label) for label, *_ in _ROWS)
     head = f"{'':<{width}}  {'without':>12}  {'with':>12}  {'difference':>10}  unit"
     lines = [title, _header(with_), head, "-" * len(head)]
     for label, attr, unit, fmt in _ROWS:
         a, b = getattr(without, attr), getattr(with_, attr)
-        lines.append(f"{label:<{width}}  {fmt.format(a):>12}  {fmt.format(b):>12}  {_diff(a, b):>10}  {unit}")
+        lines.append(f"{label:<{width}}  {fmt.format(a):>12}  {fmt.format(b):>12}  {_diff(attr, a, b):>10}  {unit}")
     if contacts:
         lines.append(f"without adjustment the vehicle goes below the ground {len(contacts)} time(s):")
         for c in contacts:

@@ -2,17 +2,19 @@
 
 Prints, per file: driver, CRS (and whether it came from the file or --dem-crs), bounds in native
 units and in WGS84, resolution (native units and metres), size, no-data value and share, min/max
-height and the vertical datum assumed. PATH ``builtin`` (or no PATH with ``--builtin``) describes the
-built-in Jacksboro fault DEM. Several paths are opened as one terrain, so CRS and datum conflicts
-between tiles are reported as they would be for a flight.
+height and the vertical datum assumed (statistics are of the raw file, read window by window). PATH
+``builtin`` (or no PATH with ``--builtin``) describes the built-in Jacksboro fault DEM. With several
+paths each file is described, then they are opened as one terrain as a flight would: its queryable
+WGS84 bounds are printed, or the CRS / vertical-datum conflict between tiles (exit 2).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from terrafollow.cli.common import BUILTIN_WORD, add_dem_arguments, open_from_args
-from terrafollow.errors import ConfigurationError
+from terrafollow.errors import ConfigurationError, TerrainError
 from terrafollow.terrain import DEMInfo, geoid_grid_available
 from terrafollow.terrain.datum import VerticalDatum
 
@@ -73,11 +75,19 @@ def run(args: argparse.Namespace) -> int:
         paths = [BUILTIN_WORD]
     if not paths:
         raise ConfigurationError(f"give DEM file PATHs, or {BUILTIN_WORD!r} / --builtin for the built-in terrain")
-    with open_from_args(paths, args.dem_crs, args.vertical_datum, args.smooth_m) as terrain:
-        infos = terrain.info()
-        print("\n\n".join(format_info(i) for i in infos))
-        if len(infos) > 1:
+    blocks = []
+    for path in paths:  # each file on its own first, so every file is described even if they cannot combine
+        with open_from_args([path], args.dem_crs, args.vertical_datum, args.smooth_m) as terrain:
+            blocks.append(format_info(terrain.info()[0]))
+    print("\n\n".join(blocks))
+    if len(paths) > 1:
+        try:
+            terrain = open_from_args(paths, args.dem_crs, args.vertical_datum, args.smooth_m)
+        except TerrainError as exc:
+            print(f"terrafollow: error: these files cannot form one terrain: {exc}", file=sys.stderr)
+            return 2
+        with terrain:
             w, s, e, n = terrain.bounds_wgs84
-            print(f"\nterrain: {len(infos)} files, queryable WGS84 W {w:.6f} S {s:.6f} E {e:.6f} N {n:.6f}, "
+            print(f"\nterrain: {len(paths)} files, queryable WGS84 W {w:.6f} S {s:.6f} E {e:.6f} N {n:.6f}, "
                   f"vertical datum {terrain.vertical_datum.value}")
     return 0

@@ -49,7 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pymavlink URL: udpout:HOST:PORT sends to a GCS, tcpin:HOST:PORT waits like SITL (%(default)s)")
     p.add_argument("--home", required=True, metavar="LAT,LON", help="home / start position, WGS84 degrees")
     p.add_argument("--home-alt", type=float, metavar="M", help="ground height at home, m AMSL (default: from --dem, else 0)")
-    p.add_argument("--dem", nargs="+", metavar="PATH", help="DEM tiles: ground height for home and touchdown")
+    p.add_argument("--dem", nargs="+", metavar="PATH",
+                   help="DEM files (or 'builtin'): ground height for home and touchdown (default: flat at --home-alt)")
+    p.add_argument("--vertical-datum", default=None, help="vertical datum of DEM files that do not state it")
     p.add_argument("--speedup", type=float, default=1.0, help="vehicle seconds per wall second; fly needs the same --speedup (%(default)s)")
     p.add_argument("--prearm-delay", type=float, default=0.0, metavar="S",
                    help="refuse arming ('Arm: Need Position Estimate') for this long after boot, s (%(default)s; SITL ~40)")
@@ -95,9 +97,9 @@ def run(args: argparse.Namespace) -> int:
         faults["low_battery_at_s"] = args.low_battery
     terrain = None
     if args.dem:
-        from terrafollow.terrain import Terrain
+        from terrafollow.cli.common import open_from_args
 
-        terrain = Terrain.open(args.dem)
+        terrain = open_from_args(args.dem, None, args.vertical_datum)
     try:
         home_alt = args.home_alt
         if home_alt is None:

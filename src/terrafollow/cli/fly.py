@@ -81,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
     from terrafollow.link.mav import signing_key
     from terrafollow.mission import load_mission
 
+    if not args.dem:
+        raise ConfigurationError("fly needs --dem: the DEM of the area flown ('--dem builtin' is the Jacksboro "
+                                 "demo terrain, for the emulator)")
     if not args.cross_track_gain > 0:
         raise ConfigurationError(f"--cross-track-gain must be > 0, got {args.cross_track_gain!r}")
     if args.steering != "leg":

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import asdict, fields
 from pathlib import Path
 
@@ -71,8 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "Jacksboro, hold out its real missions (default: Jacksboro routes only)")
     s.add_argument("--per-dem", type=int, default=2, help="generated routes per DEM (%(default)s)")
     s.add_argument("--leg", type=float, default=500.0, metavar="M", help="leg length of generated routes (%(default)s)")
-    s.add_argument("--maxiter", type=int, default=8, help="generations of differential evolution (%(default)s)")
-    s.add_argument("--popsize", type=int, default=4, help="population = POPSIZE x 3 candidates (%(default)s)")
+    s.add_argument("--maxiter", type=int, default=10, help="generations of differential evolution (%(default)s)")
+    s.add_argument("--popsize", type=int, default=8, help="population = POPSIZE x 3 candidates (%(default)s)")
     s.add_argument("--replicates", type=int, default=4, help="noise replicates per configuration (%(default)s)")
     s.add_argument("--seed", type=int, default=0, help="optimiser and route seed (%(default)s)")
     s.add_argument("--vehicle", type=Path, help="vehicle model JSON (from `tune identify --out`)")
@@ -137,10 +136,10 @@ def _setup(args: argparse.Namespace):
     return StepSetup(start_m=args.start, end_m=args.end, duration_s=args.duration, vehicle=load_vehicle(args.vehicle))
 
 
-def _print_step_row(row: dict, out=sys.stdout) -> None:
+def _print_step_row(row: dict) -> None:
     print(f"Kp = {row['kp']:g}, Kd = {row['kd']:g}: rise time (10-90 %) {row['rise_time_s']:.2f} s, "
           f"overshoot {row['overshoot_pct']:.1f} %, settling time (2 %) {row['settling_time_s']:.1f} s, "
-          f"steady-state error {row['steady_state_error_m']:+.3f} m", file=out)
+          f"steady-state error {row['steady_state_error_m']:+.3f} m")
 
 
 def run_step(args: argparse.Namespace) -> int:

@@ -24,6 +24,8 @@ Faults (:class:`Faults`) are timed in vehicle seconds after the first GUIDED vel
 from __future__ import annotations
 
 import math
+import select
+import socket
 import threading
 import time
 from collections import deque
@@ -32,12 +34,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from terrafollow.errors import ConfigurationError
+from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, vehicle_params_from_autopilot
-from terrafollow.link.mav import COPTER_MODES, GUIDED, MODE_NAMES, VELOCITY_ONLY_TYPE_MASK, Endpoint, mavlink, open_endpoint, param_name
+from terrafollow.link.mav import COPTER_MODES, MODE_NAMES, Endpoint, mavlink, mavutil, open_endpoint, param_name
 
-_POSITION_HOLD_MODES = {"LOITER", "BRAKE", "POSHOLD", "ALT_HOLD", "STABILIZE", "AUTO", "CIRCLE", "SMART_RTL"}
+_GUIDED_FLAG_MODES = {"AUTO", "RTL", "LOITER", "AVOID_ADSB", "GUIDED", "CIRCLE", "POSHOLD", "BRAKE", "SMART_RTL"}
 _VEL_IGNORE_BITS = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
                     | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
 _POS_IGNORE_BITS = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
@@ -99,7 +101,8 @@ class EmulatorConfig:
     speedup: vehicle seconds per wall second (1 = real time).
     prearm_delay_s: vehicle seconds after boot before arming is allowed (SITL: ~40 s of EKF start).
     params: ArduPilot parameter overrides (ArduPilot units).
-    airborne_agl_m: start armed in GUIDED, hovering this high above home (None: on the ground, STABILIZE).
+    airborne_agl_m: start armed, hovering this high above home in ``airborne_mode`` (None: disarmed on
+        the ground in STABILIZE).
     step_s: physics step, vehicle seconds.
     """
 
@@ -111,6 +114,7 @@ class EmulatorConfig:
     prearm_delay_s: float = 0.0
     params: dict[str, float] = field(default_factory=dict)
     airborne_agl_m: float | None = None
+    airborne_mode: str = "GUIDED"
     signing_key: bytes | None = None
     faults: Faults = Faults()
     step_s: float = 0.05
@@ -120,6 +124,8 @@ class EmulatorConfig:
             raise ConfigurationError(f"emulator speedup must be > 0, got {self.speedup!r}")
         if not 0 < self.step_s <= 0.1:
             raise ConfigurationError(f"emulator step_s must be in (0, 0.1] s, got {self.step_s!r}")
+        if self.airborne_mode not in COPTER_MODES:
+            raise ConfigurationError(f"emulator airborne_mode {self.airborne_mode!r} is not an ArduCopter mode")
         unknown = sorted(set(self.params) - set(ARDUCOPTER_DEFAULTS))
         if unknown:
             raise ConfigurationError(f"emulator: unknown parameters {unknown}; known: {sorted(ARDUCOPTER_DEFAULTS)}")
@@ -156,6 +162,8 @@ class Emulator:
         self.config = config
         self.frame = LocalFrame(config.home_lat_deg, config.home_lon_deg)
         self._ground_fn = ground
+        self._last_ground_m = float(config.home_alt_m)
+        self._off_dem = False
         self.params: dict[str, float] = {**ARDUCOPTER_DEFAULTS, **config.params}
         self._rng = np.random.default_rng(config.faults.seed)
         self.truth: list[TruthSample] = []
@@ -176,7 +184,6 @@ class Emulator:
         self._frozen_gpi: mavlink.MAVLink_message | None = None
         self._pilot_done = self._jump_active = self._battery_low = False
         self._outbox: deque[tuple[float, mavlink.MAVLink_message]] = deque()
-        self._statustext_queue: list[tuple[int, str]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._ep: Endpoint | None = None
@@ -186,7 +193,7 @@ class Emulator:
         self._make_vehicle(np.array([0.0, 0.0, config.home_alt_m]))
         if config.airborne_agl_m is not None:
             self._make_vehicle(np.array([0.0, 0.0, config.home_alt_m + config.airborne_agl_m]))
-            self.armed, self.mode, self.landed = True, "GUIDED", False
+            self.armed, self.mode, self.landed = True, config.airborne_mode, False
             self._hold_enu = self._veh.position_m[0].copy()
 
     # ----------------------------------------------------------------- lifecycle
@@ -245,10 +252,19 @@ class Emulator:
         self._make_vehicle(position_enu)
 
     def ground_m(self, east_m: float, north_m: float) -> float:
+        """Ground height under a local point, m AMSL; off the DEM (or on a void) the last known one."""
         if self._ground_fn is None:
             return float(self.config.home_alt_m)
         lat, lon = self.frame.to_geodetic(east_m, north_m)
-        return float(self._ground_fn(float(lat), float(lon)))
+        try:
+            self._last_ground_m = float(self._ground_fn(float(lat), float(lon)))
+        except TerrafollowError:
+            if not self._off_dem:
+                self._event("vehicle over ground the emulator's DEM does not cover: keeping the last ground height")
+            self._off_dem = True
+            return self._last_ground_m
+        self._off_dem = False
+        return self._last_ground_m
 
     def _event(self, text: str) -> None:
         self.events.append((self.t_s, text))
@@ -327,7 +343,7 @@ class Emulator:
         else:
             self._armed_on_ground_t = 0.0
         self.t_s += dt
-        if round(self.t_s / 0.2, 6).is_integer() or not self.truth or self.t_s - self.truth[-1].t_s >= 0.2 - 1e-9:
+        if not self.truth or self.t_s - self.truth[-1].t_s >= 0.2 - 1e-9:
             lat, lon = self.frame.to_geodetic(pos[0], pos[1])
             self.truth.append(TruthSample(self.t_s, float(lat), float(lon), float(pos[2]),
                                           self.ground_m(pos[0], pos[1]), self.mode, self.armed))
@@ -425,12 +441,16 @@ class Emulator:
         pos = self._veh.position_m[0]
         vel = self._veh.velocity_mps[0]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            # as GCS_MAVLINK_Copter::base_mode() and vehicle_system_status() (ArduCopter/GCS_Mavlink.cpp)
+            base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
             if self.armed:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-            if self.mode in ("GUIDED", "AUTO", "RTL", "LAND", "LOITER", "BRAKE"):
+            if self.mode in _GUIDED_FLAG_MODES:
                 base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-            state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+            state = mavlink.MAV_STATE_STANDBY if self.landed else mavlink.MAV_STATE_ACTIVE
+            if self._battery_low:
+                state = mavlink.MAV_STATE_CRITICAL
             return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                         base, COPTER_MODES[self.mode], state)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
@@ -461,12 +481,16 @@ class Emulator:
         return None
 
     def _encode_gpi(self, pos: np.ndarray, vel: np.ndarray) -> mavlink.MAVLink_message:
-        east = pos[0] + (self.config.faults.gnss_jump_m if self._jump_active else 0.0)
-        lat, lon = self.frame.to_geodetic(east, pos[1])
+        """GLOBAL_POSITION_INT as the EKF would report it: the model's sensed (noisy, delayed) state."""
+        sensed = self._veh.sense(self._rng)
+        east = float(sensed.position_m[0, 0]) + (self.config.faults.gnss_jump_m if self._jump_active else 0.0)
+        north = float(sensed.position_m[0, 1])
+        alt = float(sensed.alt_m[0]) if not self.landed else float(pos[2])
+        lat, lon = self.frame.to_geodetic(east, north)
         heading = math.degrees(math.atan2(vel[0], vel[1])) % 360.0 if math.hypot(vel[0], vel[1]) > 0.5 else 0.0
         return self._ep.conn.mav.global_position_int_encode(
             self._boot_ms(), int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
-            int(round(pos[2] * 1000)), int(round((pos[2] - self.home_enu[2]) * 1000)),
+            int(round(alt * 1000)), int(round((alt - self.home_enu[2]) * 1000)),
             int(round(vel[1] * 100)), int(round(vel[0] * 100)), int(round(-vel[2] * 100)), int(heading * 100))
 
     def _send_due(self) -> None:
@@ -614,6 +638,23 @@ class Emulator:
         else:
             self._ack(command, c.MAV_RESULT_UNSUPPORTED)
 
+    def _reap_closed_tcp(self) -> None:
+        """In ``tcpin:`` server mode, forget a client that hung up so the next one is accepted (as SITL)."""
+        conn = self._ep.conn
+        port = getattr(conn, "port", None)
+        if not isinstance(conn, mavutil.mavtcpin) or port is None:
+            return
+        try:
+            readable, _, _ = select.select([port], [], [], 0)
+            closed = bool(readable) and port.recv(1, socket.MSG_PEEK) == b""
+        except OSError:
+            closed = True
+        if closed:
+            port.close()
+            conn.port = None
+            conn.fd = conn.listen.fileno()
+            self._event("ground station disconnected")
+
     # ----------------------------------------------------------------- main loop
     def _run(self) -> None:
         try:
@@ -629,7 +670,11 @@ class Emulator:
         step = self.config.step_s
         wall0 = time.monotonic()
         t_base = self.t_s
+        next_reap = 0.0
         while not self._stop.is_set():
+            if time.monotonic() >= next_reap:
+                next_reap = time.monotonic() + 0.5
+                self._reap_closed_tcp()
             for msg in self._ep.recv_all():
                 self._handle(msg)
             target_t = t_base + (time.monotonic() - wall0) * speed

@@ -335,6 +335,7 @@ class _Flight:
         self.rows = 0
         self.timing: list[tuple[float, float]] = []  # (late, work) per control tick, wall s
         self._late = 0.0
+        self.overruns = 0
         self.last_ground_m: float | None = None
         self.vehicle: VehicleParams | None = None
         self.speed_mps: float | None = None
@@ -369,7 +370,7 @@ class _Flight:
         work = np.asarray([lw[1] for lw in self.timing] or [0.0])
         period_wall = self.config.controller.period_s / self.config.speedup
         timing = LoopTiming(len(self.timing), float(late.mean()), float(late.max()), float(work.max()),
-                            int(np.sum(late + work > period_wall)))
+                            self.overruns + int(np.sum(work > period_wall)))
         return FlyResult(code, reason, self.rows, timing, self.vehicle, self.speed_mps,
                          self.config.log_path, self.config.tlog_path)
 
@@ -482,7 +483,11 @@ class _Flight:
         self.speed_mps = speed
         ctrl = cfg.controller
         if ctrl.steering != "leg" or ctrl.cross_track_gain_per_s <= 0:
-            ctrl = replace(ctrl, steering="leg", cross_track_gain_per_s=ctrl.cross_track_gain_per_s or 0.2)
+            gain = ctrl.cross_track_gain_per_s if ctrl.cross_track_gain_per_s > 0 else 0.2
+            self.out(f"note: flying steering='leg' with cross-track gain {gain:g} /s instead of steering="
+                     f"{ctrl.steering!r}, gain {ctrl.cross_track_gain_per_s:g}: ArduCopter ignores direction "
+                     "changes while lean-saturated")
+            ctrl = replace(ctrl, steering="leg", cross_track_gain_per_s=gain)
         self.controller_params = replace(ctrl, max_v_hor_mps=speed)
         self.limits = replace(cfg.limits, max_horizontal_mps=min(cfg.limits.max_horizontal_mps, speed))
         v_ver = float(np.max(np.asarray(ctrl.max_v_ver_mps, float)))
@@ -583,9 +588,11 @@ class _Flight:
     def _home(self) -> None:
         s = self.session
         s.tel.home = None
-        result = s.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
-        if result == mavlink.MAV_RESULT_ACCEPTED:
-            s.wait(lambda: s.tel.home is not None, 3.0)
+        for _ in range(5):  # the request, its ACK or the answer may be lost
+            result = s.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+                               timeout_s=1.0, retries=1)
+            if s.wait(lambda: s.tel.home is not None, 1.0 if result is not None else 0.0):
+                break
         if s.tel.home is None:
             raise LinkError("the autopilot did not report HOME_POSITION; cannot place its relative altitude on the DEM")
         lat, lon, alt = s.tel.home
@@ -608,6 +615,16 @@ class _Flight:
         h, ok = self.terrain.heights_local_m(self.frame, np.array([east]), np.array([north]), with_mask=True)
         return float(h[0]) if bool(ok[0]) and math.isfinite(float(h[0])) else None
 
+    def _stopping_point(self, east: float, north: float) -> tuple[float, float] | None:
+        """Where the vehicle would stop if braking now (WPNAV_ACCEL, plus 0.5 s of reaction and
+        the 3 m GNSS budget), along its velocity; None when hovering."""
+        vn, ve, _ = self.session.tel.v_ned_mps
+        speed = math.hypot(vn, ve)
+        if not speed > 0.5:
+            return None
+        dist = speed**2 / (2.0 * self.vehicle.wpnav_accel_mps2) + 0.5 * speed + 3.0
+        return east + ve / speed * dist, north + vn / speed * dist
+
     def _check_pilot(self) -> None:
         tel = self.session.tel
         if tel.mode != GUIDED:
@@ -628,7 +645,7 @@ class _Flight:
         period = self.controller_params.period_s
         t0 = s.now()
         tick = 0
-        last_pos: tuple[float, float, float, int] | None = None  # east, north, t, seq
+        last_pos: tuple[float, float, int, int] | None = None  # east, north, time_boot_ms, seq
         reach = float(max_level_speed_mps(self.vehicle, 0.0))
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
                  f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground")
@@ -637,6 +654,10 @@ class _Flight:
             s.sleep_until(scheduled)
             w_start = time.monotonic()
             self._late = max(0.0, (s.now() - scheduled) / cfg.speedup)
+            missed = int((s.now() - scheduled) // period)
+            if missed > 0:  # an overrun: skip the missed ticks instead of sending a burst to catch up
+                self.overruns += 1
+                tick += missed
             tick += 1
             s.pump()
             self._check_pilot()
@@ -659,20 +680,25 @@ class _Flight:
                 self._write(row, w_start)
                 continue
             if last_pos is not None and tel.position_seq != last_pos[3]:
-                dt = max(tel.position_t - last_pos[2], 1e-3)
+                dt = max(((tel.boot_ms or 0) - last_pos[2]) * 1e-3, 1e-3)  # autopilot sample times
                 jump = math.hypot(east - last_pos[0], north - last_pos[1])
                 allowed = 1.5 * reach * dt + 3.0
                 if jump > allowed:
                     self._write(row, w_start)
                     self._safety_stop(f"GNSS position jump of {jump:.0f} m in {dt:.2f} s (at most {allowed:.0f} m "
                                       "is physically possible)", self.last_ground_m)
-            last_pos = (east, north, tel.position_t, tel.position_seq)
+            last_pos = (east, north, tel.boot_ms or 0, tel.position_seq)
             if under is not None:
                 self.last_ground_m = under
             if under is None:
                 self._write(row, w_start)
                 self._safety_stop(f"vehicle at {tel.lat_deg:.6f}, {tel.lon_deg:.6f} is over ground the DEM does "
                                   "not cover (or a void)", self.last_ground_m)
+            probe = self._stopping_point(east, north)
+            if probe is not None and self._ground_under(*probe) is None:
+                self._write(row, w_start)
+                self._safety_stop("the DEM does not cover the ground within stopping distance ahead "
+                                  f"({math.hypot(probe[0] - east, probe[1] - north):.0f} m)", under)
             if tel.battery_warning or 0 <= tel.battery_pct < cfg.min_battery_pct:
                 self._write(row, w_start)
                 why = tel.battery_warning or f"battery {tel.battery_pct} % < {cfg.min_battery_pct:g} %"

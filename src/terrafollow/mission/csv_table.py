@@ -11,7 +11,8 @@ The first non-comment line is the header; columns are matched case-insensitively
 * optional ``speed_mps`` (``speed``, ``speed_m_s``): the speed to fly to that waypoint.
 
 Other columns (names, notes) are ignored. An empty height or speed cell means "not given".
-Separators ``,``, ``;`` or tab are detected from the header. Lines starting with ``#`` and blank
+Separators ``,``, ``;`` or tab are detected from the header; with ``;`` a decimal comma
+(``39,4437``) is read as a decimal point, as European spreadsheets write it. Lines starting with ``#`` and blank
 lines are skipped. Sources are "line N" (1-based line number in the file).
 
 QGroundControl's CSV export (header ``Index,Name,Latitude,Longitude,Altitude,Type,Command,Frame,
@@ -51,11 +52,12 @@ def _column(header: list[str], names: set[str], what: str, path: str, required: 
     return found[0] if found else None
 
 
-def _cell(row: list[str], index: int | None, what: str, path: str, location: str) -> float | None:
+def _cell(row: list[str], index: int | None, what: str, path: str, location: str, decimal_comma: bool = False) -> float | None:
     if index is None or not row[index].strip():
         return None
+    text = row[index].replace(",", ".") if decimal_comma else row[index]
     try:
-        return float(row[index])
+        return float(text)
     except ValueError:
         raise MissionError(f"{what} {row[index]!r} is not a number", path=path, location=location) from None
 
@@ -87,14 +89,15 @@ def read_csv(data: bytes, path: str) -> Mission:
         row = next(csv.reader([line], delimiter=delimiter))
         if len(row) != len(header):
             raise MissionError(f"{len(row)} fields, the header has {len(header)}", path=path, location=location)
-        lat = _cell(row, lat_col, "latitude", path, location)
-        lon = _cell(row, lon_col, "longitude", path, location)
+        comma = delimiter == ";"
+        lat = _cell(row, lat_col, "latitude", path, location, comma)
+        lon = _cell(row, lon_col, "longitude", path, location, comma)
         if lat is None or lon is None:
             raise MissionError("latitude and longitude are required", path=path, location=location)
-        height = _cell(row, height_col, header[height_col] if height_col is not None else "", path, location)
+        height = _cell(row, height_col, header[height_col] if height_col is not None else "", path, location, comma)
         if height is not None and frame is AltitudeFrame.TERRAIN and height < 0.0:
             raise MissionError(f"height above ground {height} m is below the ground", path=path, location=location)
-        speed = _cell(row, speed_col, "speed", path, location)
+        speed = _cell(row, speed_col, "speed", path, location, comma)
         waypoints.append(make_waypoint(path, lat, lon, height, frame if height is not None else AltitudeFrame.UNSPECIFIED,
                                        speed, location))
     if not waypoints:

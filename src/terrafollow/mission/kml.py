@@ -145,8 +145,6 @@ def read_kml(data: bytes, path: str) -> Mission:
             label = route_label if len(lines) == 1 else f"{route_label} {_local(line.tag)} {n}"
             waypoints.extend(_waypoints(line, path, label, single=False))
         for label, pm in labelled:
-            if pm is route_pm:
-                continue
             kinds = sorted({_local(g.tag) for g in pm.iter() if _local(g.tag) in ("Point", "Polygon")})
             if kinds:
                 skipped.append((label, f"{'/'.join(kinds)} ignored: the route is the line in {route_label}"))

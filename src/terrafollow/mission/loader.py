@@ -22,6 +22,7 @@ READERS: dict[str, Callable[[bytes, str], Mission]] = {
     "gpx": read_gpx,
     "csv": read_csv,
 }
+MAX_FILE_BYTES = 256 << 20
 EXTENSIONS = {
     ".plan": "plan",
     ".waypoints": "wpl",
@@ -37,9 +38,10 @@ def load_mission(path: str | os.PathLike[str], format: str | None = None) -> Mis
     """Read a mission file into a :class:`Mission` of navigation waypoints in flight order.
 
     ``format``: "plan" (QGroundControl JSON), "wpl" (QGC WPL 110/120 text, Mission Planner /
-    ArduPilot ``.waypoints``), "kml", "kmz", "gpx" or "csv"; None picks it from the extension
-    (.plan, .waypoints/.txt, .kml, .kmz, .gpx, .csv). Raises :class:`MissionError` naming the file
-    and the line or item for a missing, unreadable or malformed file.
+    ArduPilot ``.waypoints``), "kml", "kmz", "gpx" or "csv" (an extension such as "waypoints"
+    also works); None picks it from the extension (.plan, .waypoints/.txt, .kml, .kmz, .gpx,
+    .csv). Raises :class:`MissionError` naming the file and the line or item for a missing,
+    unreadable or malformed file.
     """
     name = os.fspath(path)
     if format is None:
@@ -48,10 +50,14 @@ def load_mission(path: str | os.PathLike[str], format: str | None = None) -> Mis
             known = ", ".join(EXTENSIONS)
             raise MissionError(f"unknown mission file extension {suffix or '(none)'!r}; known: {known} (or pass format=)", path=name)
         format = EXTENSIONS[suffix]
-    reader = READERS.get(format.lower())
+    key = format.lower().lstrip(".")
+    reader = READERS.get(key) or READERS.get(EXTENSIONS.get(f".{key}", ""))
     if reader is None:
         raise MissionError(f"unknown mission format {format!r}; known: {', '.join(READERS)}", path=name)
     try:
+        size = Path(name).stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise MissionError(f"{size} bytes is far too large for a mission file (limit {MAX_FILE_BYTES})", path=name)
         data = Path(name).read_bytes()
     except FileNotFoundError:
         raise MissionError("no such file", path=name) from None

@@ -45,7 +45,6 @@ from terrafollow.mission.model import AltitudeFrame, EndAction, Waypoint, make_w
 
 _CMD = _mav.enums["MAV_CMD"]
 
-NAV_WAYPOINT = _mav.MAV_CMD_NAV_WAYPOINT
 NAV_RETURN_TO_LAUNCH = _mav.MAV_CMD_NAV_RETURN_TO_LAUNCH
 NAV_LAND = _mav.MAV_CMD_NAV_LAND
 NAV_TAKEOFF = _mav.MAV_CMD_NAV_TAKEOFF
@@ -106,7 +105,7 @@ def frame_name(frame: int) -> str:
 
 def _is_navigation(command: int) -> bool:
     name = command_name(command)
-    return command < _mav.MAV_CMD_NAV_LAST or name.startswith("NAV_") or command in POSITION_COMMANDS
+    return command < _mav.MAV_CMD_NAV_LAST or name.startswith("NAV_")
 
 
 @dataclass(frozen=True)

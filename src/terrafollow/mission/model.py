@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from numbers import Real
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,8 +69,10 @@ class Waypoint:
 
 def waypoint_problem(lat_deg: object, lon_deg: object, alt_m: object, speed_mps: object) -> str | None:
     """Why these values cannot make a :class:`Waypoint` (NaN, out of range, ...), or None if they can."""
-    numbers = (int, float)
-    if isinstance(lat_deg, bool) or isinstance(lon_deg, bool) or not (isinstance(lat_deg, numbers) and isinstance(lon_deg, numbers)):
+    def is_number(value: object) -> bool:
+        return isinstance(value, Real) and not isinstance(value, bool)
+
+    if not (is_number(lat_deg) and is_number(lon_deg)):
         return f"latitude/longitude must be numbers, got {lat_deg!r}, {lon_deg!r}"
     if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
         return f"latitude/longitude is not a number: {lat_deg!r}, {lon_deg!r}"
@@ -77,9 +80,9 @@ def waypoint_problem(lat_deg: object, lon_deg: object, alt_m: object, speed_mps:
         return f"latitude {lat_deg!r} outside [-90, 90]"
     if not -180.0 <= lon_deg <= 180.0:
         return f"longitude {lon_deg!r} outside [-180, 180]"
-    if alt_m is not None and not (isinstance(alt_m, numbers) and math.isfinite(alt_m)):
+    if alt_m is not None and not (is_number(alt_m) and math.isfinite(alt_m)):
         return f"altitude {alt_m!r} is not a finite number"
-    if speed_mps is not None and not (isinstance(speed_mps, numbers) and math.isfinite(speed_mps) and speed_mps > 0.0):
+    if speed_mps is not None and not (is_number(speed_mps) and math.isfinite(speed_mps) and speed_mps > 0.0):
         return f"speed {speed_mps!r} m/s must be a positive number"
     return None
 
@@ -99,12 +102,12 @@ class Mission:
     """A mission read from ``path``: navigation ``waypoints`` only, in flight order.
 
     ``home``: the planned home / launch point when the file has one (QGC plannedHomePosition,
-    WPL line 0), else None. ``format``: "plan", "wpl", "kml", "kmz", "gpx" or "csv".
+    the first item of a QGC WPL 110 file, the first row of a QGC CSV export), else None. ``format``: "plan", "wpl", "kml", "kmz", "gpx" or "csv".
     ``default_speed_mps``: the planner's default horizontal speed (QGC hoverSpeed for multirotors,
     cruiseSpeed for fixed wing / VTOL), None when the file has none.
     ``takeoff_alt_m``/``takeoff_alt_frame``: climb target of a takeoff item that has no horizontal
-    position ("take off here"), else None. ``end_action``: RTL or LAND without a position at the
-    end of the mission, else None. ``vehicle_type``: MAV_TYPE the plan was made for, if stated.
+    position ("take off here"), else None. ``end_action``: RETURN_TO_LAUNCH when the mission ends
+    with RTL, LAND when its last navigation command lands (with or without a position), else None. ``vehicle_type``: MAV_TYPE the plan was made for, if stated.
     ``skipped``: (source, reason) for every item of the file that did not become a waypoint.
     """
 

@@ -22,8 +22,10 @@ TransectStyleComplexItem, LandingComplexItem):
   wing and VTOL types; it is QGC's planning default, used as the waypoints' speed until a
   DO_CHANGE_SPEED says otherwise.
 
-Sources are "item N" with N the 0-based index in ``mission.items``; items inside a complex item
-are "item N (survey) Items[k]".
+The mission object of QGC 3.2 and older (version 1, separate ``complexItems``) is refused with
+a message rather than misread. Sources are "item N", the N-th entry (from 1) of ``mission.items``,
+which is QGroundControl's item number while no complex item precedes it; the generated items of
+a complex item are "item N (survey) generated item k" (from 1).
 """
 
 from __future__ import annotations
@@ -182,7 +184,7 @@ def read_plan(data: bytes, path: str) -> Mission:
 
     items: list[MissionItem] = []
     seq = 1
-    for i, obj in enumerate(mission["items"]):
+    for i, obj in enumerate(mission["items"], start=1):
         source = f"item {i}"
         if not isinstance(obj, dict):
             raise MissionError("mission item is not a JSON object", path=path, location=source)
@@ -199,8 +201,8 @@ def read_plan(data: bytes, path: str) -> Mission:
                 if not isinstance(inner, list):
                     raise MissionError(f"{ctype} complex item has no generated 'Items' list", path=path, location=source)
                 override = _terrain_intent(transect, path, source)
-                for k, sub in enumerate(inner):
-                    sub_item = _simple_item(sub, seq, path, f"{source} ({ctype}) Items[{k}]")
+                for k, sub in enumerate(inner, start=1):
+                    sub_item = _simple_item(sub, seq, path, f"{source} ({ctype}) generated item {k}")
                     if override is not None:
                         sub_item = replace(sub_item, alt_override=override)
                     items.append(sub_item)

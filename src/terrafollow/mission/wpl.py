@@ -7,7 +7,8 @@ tabs (any whitespace is accepted)::
     INDEX CURRENT_WP COORD_FRAME COMMAND PARAM1 PARAM2 PARAM3 PARAM4 X/LAT Y/LON Z/ALT AUTOCONTINUE
 
 In version 110 (ArduPilot) the first item is the home position (sequence number 0, frame 0,
-AMSL), not a waypoint; home is None when its lat/lon are 0, 0. Version 120 (old QGroundControl)
+AMSL), not a waypoint; home is None when its lat/lon are 0, 0, and there is no home line when
+the first item's INDEX is not 0. Version 120 (old QGroundControl)
 has no home item. Like pymavlink's MAVWPLoader and the ground stations, the loader numbers items
 by their order (home = 0), which is what DO_JUMP targets refer to; the INDEX column is checked to
 be an integer but not used. Lines starting with ``#`` are comments (pymavlink accepts them) and
@@ -53,7 +54,8 @@ def read_wpl(data: bytes, path: str) -> Mission:
     header = lines[0].split() if lines else []
     if len(header) != 3 or header[:2] != ["QGC", "WPL"] or header[2] not in _VERSIONS:
         found = lines[0].strip()[:60] if lines else ""
-        raise MissionError(f"expected the header 'QGC WPL 110' (or 120), found {found!r}", path=path, location="line 1")
+        hint = " (for a CSV table pass format='csv')" if "," in found or ";" in found else ""
+        raise MissionError(f"expected the header 'QGC WPL 110' (or 120), found {found!r}{hint}", path=path, location="line 1")
     has_home = header[2] == "110"
 
     home = None
@@ -68,7 +70,9 @@ def read_wpl(data: bytes, path: str) -> Mission:
             raise MissionError(
                 f"expected {_FIELDS} fields (INDEX CURRENT_WP COORD_FRAME COMMAND PARAM1-4 LAT LON ALT AUTOCONTINUE), got {len(fields)}",
                 path=path, location=location)
-        _int_field(fields[0], "INDEX", path, location)
+        index = _int_field(fields[0], "INDEX", path, location)
+        if has_home and seq == 0 and index != 0:
+            has_home, seq = False, 1
         frame = _int_field(fields[2], "COORD_FRAME", path, location)
         command = _int_field(fields[3], "COMMAND", path, location)
         names = ("PARAM1", "PARAM2", "PARAM3", "PARAM4", "LAT", "LON", "ALT")

@@ -34,7 +34,9 @@ Checks
     conservative ground, plus the stop-threshold error), descending as fast as its limits allow
     while it brakes. The legal measure (EU 2019/947: 120 m from the closest point of the Earth's
     surface) is taken as the distance to the nearest ground point of the route profile, an
-    over-estimate (terrain beside the route can only be closer). Beyond the ceiling -> error.
+    over-estimate (terrain beside the route can only be closer). Beyond the ceiling less the
+    ``min_clearance_m`` tracking margin -> error (the stop-threshold error is not a strict bound:
+    the PD's derivative term lets the error grow past it while the output stays below the threshold).
     A mission whose file states terrain-relative heights different from the wanted AGL gets a
     warning saying which one is used.
 (d) **Speed.** A planned speed above ``max_level_speed_mps`` at the route's altitudes (the
@@ -301,12 +303,13 @@ def _check_coverage(terrain, s: RouteSamples, mission: Mission, limits: Prefligh
         seen.add(code)
         k = int(p.sample[i])
         kind = int(p.kind[i])
-        place = "on the route" if kind == 0 else f"{p.offset_m[i]:.0f} {p.what[kind]}"
+        place = (f"the route at {_where(s, k, n_wp)}" if kind == 0 else
+                 f"{_fmt_pos(p.lat_deg[i], p.lon_deg[i])}, {p.offset_m[i]:.0f} {p.what[kind]} at {_where(s, k, n_wp)}")
         n_same = int(np.sum(~valid))
         findings.append(Finding(
             Severity.ERROR, code,
-            f"point {place} at {_where(s, k, n_wp)}, i.e. {_fmt_pos(p.lat_deg[i], p.lon_deg[i])}, is {what}; "
-            f"{n_same} of {valid.size} route/margin points lack valid ground (margin {limits.margin_m:g} m)",
+            f"{place} is {what}; {n_same} of {valid.size} route/margin points lack valid ground "
+            f"(margin {limits.margin_m:g} m)",
             distance_m=float(s.distance_m[k]), lat_deg=float(p.lat_deg[i]), lon_deg=float(p.lon_deg[i]),
             leg=int(s.leg_index[k]), figures=(("invalid_points", float(n_same)), ("checked_points", float(valid.size)),
                                               ("margin_m", limits.margin_m))))
@@ -432,8 +435,7 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
                                  "climb-rate, stopping and ceiling checks not run: the route itself lacks valid ground"))
         return _verdict(findings)
 
-    ground, valid = terrain.heights_m(s.lat_deg, s.lon_deg, with_mask=True)
-    ground = np.asarray(ground, float)
+    ground = np.asarray(terrain.heights_m(s.lat_deg, s.lon_deg, with_mask=True)[0], float)
     cons = _ground_within(terrain, s, ground, limits.gnss_error_m)
     d = s.distance_m
     lo, hi = int(np.argmin(ground)), int(np.argmax(ground))
@@ -444,12 +446,13 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
 
     # (d) speed: lean-limited top speed at the route's altitudes
     alts = np.array([ground[lo], ground[hi]]) + limits.target_agl_m
-    v_top = float(np.min(max_level_speed_mps(vehicle, alts)))
+    tops = np.asarray(max_level_speed_mps(vehicle, alts), float)
+    v_top, alt_top = float(np.min(tops)), float(alts[int(np.argmin(tops))])
     speed = min(limits.speed_mps, v_top)
     if limits.speed_mps > v_top:
         findings.append(_finding(Severity.WARNING, "speed-capped",
                                  f"planned speed {limits.speed_mps:g} m/s is above the vehicle's lean-limited top speed "
-                                 f"{v_top:.1f} m/s (ANGLE_MAX {vehicle.angle_max_deg:g} deg at {alts.max():.0f} m): "
+                                 f"{v_top:.1f} m/s (ANGLE_MAX {vehicle.angle_max_deg:g} deg at {alt_top:.0f} m, {datum}): "
                                  f"the command will be capped; checks below use {speed:.1f} m/s",
                                  planned_speed_mps=limits.speed_mps, top_speed_mps=v_top))
 
@@ -475,6 +478,8 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
                 f"will stop horizontally there; first at {_where(s, first, n_wp)}; worst {demanded[k]:.1f} m/s "
                 f"(slope {100 * abs(slope[k]):.0f} %, {figs['slope_deg']:.0f} deg over {w:g} m) at {_where(s, k, n_wp)}",
                 s, k, share_m=share, share_pct=100 * share / d[-1], **figs))
+        elif demanded[k] <= 0.0:
+            findings.append(_finding(Severity.INFO, f"{name}-rate", f"the route never demands a {name}", **figs))
         else:
             findings.append(_finding(
                 Severity.INFO, f"{name}-rate",
@@ -551,7 +556,8 @@ def _ceiling(s: RouteSamples, ground: NDArray[np.float64], cons: NDArray[np.floa
     alt = start_high[:, None] - descend.z_m[None, :]
     agl_below = alt - np.interp(reach, d, ground)
     worst_below = float(np.max(agl_below))
-    over = np.argwhere(agl_below > limits.ceiling_agl_m)
+    allowed = limits.ceiling_agl_m - limits.min_clearance_m  # keep the tracking-error margin below it too
+    over = np.argwhere(agl_below > allowed)
     slant_max, where = -np.inf, None
     if over.size:
         offsets = np.arange(-limits.ceiling_agl_m, limits.ceiling_agl_m + limits.step_m / 2, limits.step_m / 2)
@@ -563,12 +569,13 @@ def _ceiling(s: RouteSamples, ground: NDArray[np.float64], cons: NDArray[np.floa
             if slant[i] > slant_max:
                 slant_max, where = float(slant[i]), (int(chunk[i, 0]), int(chunk[i, 1]))
     figs = dict(max_agl_below_bound_m=worst_below, ceiling_agl_m=limits.ceiling_agl_m)
-    if where is not None and slant_max > limits.ceiling_agl_m:
+    if where is not None and slant_max > allowed:
         kk, mm = where
         return _finding(
             Severity.ERROR, "ceiling-exceeded",
             f"{descend.x_m[mm]:.0f} m after {_where(s, kk, n_wp)} the vehicle can be {slant_max:.0f} m from the nearest "
-            f"ground ({agl_below[kk, mm]:.0f} m above the ground below), beyond the {limits.ceiling_agl_m:g} m ceiling: "
+            f"ground ({agl_below[kk, mm]:.0f} m above the ground below), beyond the {limits.ceiling_agl_m:g} m ceiling "
+            f"less the {limits.min_clearance_m:g} m tracking margin: "
             f"the reference {limits.look_ahead_m:g} m ahead is {start_high[kk] - e_move - limits.target_agl_m - ground[kk]:+.0f} m "
             f"from the ground here and the descent is limited to {limits.max_descent_mps:g} m/s",
             s, kk, max_surface_distance_m=slant_max, **figs)
@@ -576,7 +583,8 @@ def _ceiling(s: RouteSamples, ground: NDArray[np.float64], cons: NDArray[np.floa
     note = (f"; where the ground below is farther, the nearest ground along the route stays within "
             f"{slant_max:.1f} m" if where is not None else "")
     return _finding(Severity.INFO, "ceiling-bound",
-                    f"highest bound above the ground below {worst_below:.1f} m (ceiling {limits.ceiling_agl_m:g} m) at "
+                    f"highest bound above the ground below {worst_below:.1f} m (<= {allowed:g} m: ceiling "
+                    f"{limits.ceiling_agl_m:g} m less the {limits.min_clearance_m:g} m tracking margin) at "
                     f"{_where(s, k, n_wp)}{note}", s, k,
                     **figs, **({"max_surface_distance_m": slant_max} if where is not None else {}))
 

@@ -11,7 +11,7 @@ wanted AGL above the first waypoint.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -28,6 +28,8 @@ if TYPE_CHECKING:
     from terrafollow.terrain import Terrain
 
 _RECORDED = tuple(n for n in COLUMN_NAMES if n not in ("lat_deg", "lon_deg"))
+_PER_STEP = (*(n for n in _RECORDED if n not in ("ground_m", "agl_m")), "active")
+_CHUNK_PERIODS = 64  # periods collected before one vectorized terrain query and summary update
 
 
 class SimulationError(TerrafollowError):
@@ -81,8 +83,7 @@ class BatchResult:
         if not self.columns:
             raise SimulationError("this run was made with record=False: no log was kept")
         rows = np.flatnonzero(self.active[:, i])
-        end = int(rows[-1]) + 2 if rows.size else 1
-        end = min(end, self.active.shape[0])
+        end = int(rows[-1]) + 1 if rows.size else 1
         data = {k: v[:end, i].astype(float) for k, v in self.columns.items()}
         lat, lon = self.frame.to_geodetic(data["east_m"], data["north_m"])
         return FlightLog(lat_deg=np.atleast_1d(lat), lon_deg=np.atleast_1d(lon), **data)
@@ -131,7 +132,9 @@ def simulate_batch(
     vehicle : vehicle model parameters (default: the calibrated ArduCopter quad).
     n : number of vehicles, N.
     adjust : False flies a plain autopilot holding the take-off altitude (the paper's
-        "without adjustment" run); the vehicle flies through terrain, which the log shows.
+        "without adjustment" run): no vertical command (gains 0), so the autopilot's own
+        position controller holds the altitude; the error is logged against the take-off
+        reference, and the vehicle flies through terrain, which the log shows.
     max_time_s : stop after this simulated time even if not complete (default from route length).
     seed : seed of the sensor-noise generator (None: fresh entropy).
     record : keep every row (needed for logs and figures); False keeps only the summary.
@@ -144,8 +147,10 @@ def simulate_batch(
         home_ground_m = terrain.height_m(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
     except TerrafollowError as exc:
         raise SimulationError(f"{mission.path}: first waypoint: {exc}") from None
-    ground = terrain_ground(terrain, frame) if adjust else constant_ground(home_ground_m)
-    ctrl = TerrainFollowingController(params, route, ground, n=n)
+    if adjust:
+        ctrl = TerrainFollowingController(params, route, terrain_ground(terrain, frame), n=n)
+    else:
+        ctrl = TerrainFollowingController(replace(params, kp=0.0, kd=0.0), route, constant_ground(home_ground_m), n=n)
     target_agl = np.broadcast_to(np.asarray(params.target_agl_m, float), (n,))
     start = np.zeros((n, 3))
     start[:, 2] = home_ground_m + target_agl
@@ -155,58 +160,65 @@ def simulate_batch(
     limit_s = default_max_time_s(route, params) if max_time_s is None else float(max_time_s)
     steps = int(np.ceil(limit_s / period))
 
-    rows: dict[str, list[NDArray[np.float64]]] = {k: [] for k in _RECORDED} if record else {}
-    active_rows: list[NDArray[np.bool_]] = []
-    acc = _Accumulator(n, target_agl)
+    acc = _Accumulator(n, target_agl, period)
+    kept: dict[str, list[NDArray[np.float64]]] = {k: [] for k in (*_RECORDED, "active")}
+    chunk: dict[str, list[NDArray[np.float64]]] = {k: [] for k in _PER_STEP}
     bar = _progress(progress, route.length_m)
     active = np.ones(n, bool)
-    pos = veh.position_m
+
+    def flush() -> None:
+        """Terrain under the vehicles and the summary for the periods collected since the last flush."""
+        if not chunk["t_s"]:
+            return
+        rows = {k: np.stack(v) for k, v in chunk.items()}
+        for v in chunk.values():
+            v.clear()
+        under, valid = terrain.heights_local_m(frame, rows["east_m"], rows["north_m"], with_mask=True)
+        bad = rows["active"] & ~valid
+        if bad.any():
+            r, i = (int(x[0]) for x in np.nonzero(bad))
+            lat, lon = frame.to_geodetic(rows["east_m"][r, i], rows["north_m"][r, i])
+            raise SimulationError(
+                f"{mission.path}: vehicle {i} at t={rows['t_s'][r, i]:.1f} s flew over ground the DEM does not cover "
+                f"or a void (lat {float(lat):.6f}, lon {float(lon):.6f}); run `terrafollow check` first")
+        rows["ground_m"] = under
+        rows["agl_m"] = rows["alt_m"] - under
+        acc.add(rows)
+        if record:
+            for key, value in rows.items():
+                kept[key].append(value)
+        if bar is not None:
+            bar.update(min(float(acc.hdist[0]), bar.total) - bar.n)
+
     try:
         for k in range(steps):
             sensed = veh.sense(rng)
             cmd = ctrl.step(Observation(sensed.position_m[:, 0], sensed.position_m[:, 1], sensed.alt_m))
-            v_cmd = np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps])
-            veh.set_velocity_command(v_cmd)
-            pos = veh.position_m
-            under, valid = terrain.heights_local_m(frame, pos[:, 0], pos[:, 1], with_mask=True)
-            if not np.all(valid[active]):
-                i = int(np.flatnonzero(active & ~valid)[0])
-                lat, lon = frame.to_geodetic(pos[i, 0], pos[i, 1])
-                raise SimulationError(
-                    f"{mission.path}: vehicle {i} at t={k * period:.1f} s flew over ground the DEM does not cover "
-                    f"or a void (lat {float(lat):.6f}, lon {float(lon):.6f}); run `terrafollow check` first")
-            agl = pos[:, 2] - under
-            acc.add(active, agl, cmd.error_m, veh.velocity_mps, period)
-            if record:
-                vel = veh.velocity_mps
-                values = {
-                    "t_s": np.full(n, k * period), "east_m": pos[:, 0], "north_m": pos[:, 1],
-                    "ground_m": under, "alt_m": pos[:, 2], "agl_m": agl, "error_m": cmd.error_m,
-                    "reference_m": cmd.reference_m, "v_cmd_east_mps": cmd.v_east_mps,
-                    "v_cmd_north_mps": cmd.v_north_mps, "v_cmd_up_mps": cmd.v_up_mps,
-                    "v_east_mps": vel[:, 0], "v_north_mps": vel[:, 1], "v_up_mps": vel[:, 2],
-                    "power_w": veh.power_w, "energy_j": veh.energy_j,
-                    "waypoint_index": cmd.waypoint_index.astype(float),
-                    "horizontal_stop": cmd.horizontal_stop.astype(float), "cross_track_m": cmd.cross_track_m,
-                }
-                for key in _RECORDED:
-                    rows[key].append(np.array(values[key], dtype=float))
-                active_rows.append(active.copy())
+            veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]))
+            pos, vel = veh.position_m, veh.velocity_mps
+            for key, value in (
+                ("t_s", np.full(n, k * period)), ("east_m", pos[:, 0]), ("north_m", pos[:, 1]), ("alt_m", pos[:, 2]),
+                ("error_m", cmd.error_m), ("reference_m", cmd.reference_m), ("v_cmd_east_mps", cmd.v_east_mps),
+                ("v_cmd_north_mps", cmd.v_north_mps), ("v_cmd_up_mps", cmd.v_up_mps), ("v_east_mps", vel[:, 0]),
+                ("v_north_mps", vel[:, 1]), ("v_up_mps", vel[:, 2]), ("power_w", veh.power_w),
+                ("energy_j", veh.energy_j), ("waypoint_index", cmd.waypoint_index),
+                ("horizontal_stop", cmd.horizontal_stop), ("cross_track_m", cmd.cross_track_m), ("active", active),
+            ):
+                chunk[key].append(value)
+            acc.finish(active & cmd.complete, k * period)
             active = active & ~cmd.complete
-            acc.finish(cmd.complete, k * period)
-            if not np.any(active):
+            if not active.any():
                 break
-            e0 = veh.energy_j.copy()
+            if len(chunk["t_s"]) == _CHUNK_PERIODS:
+                flush()
             veh.advance(period)
-            acc.energy_j += np.where(active, veh.energy_j - e0, 0.0)
-            if bar is not None:
-                bar.update(min(float(acc.hdist[0]), bar.total) - bar.n)
+        flush()
     finally:
         if bar is not None:
             bar.close()
     acc.finish(active, steps * period, timed_out=True)
-    columns = {k: np.stack(v) for k, v in rows.items()} if record else {}
-    active_arr = np.stack(active_rows) if record else np.zeros((0, n), bool)
+    columns = {k: np.concatenate(v).astype(float) for k, v in kept.items() if k != "active"} if record else {}
+    active_arr = np.concatenate(kept["active"]).astype(bool) if record else np.zeros((0, n), bool)
     return BatchResult(frame=frame, summary=acc.summary(), columns=columns, active=active_arr)
 
 
@@ -235,10 +247,11 @@ def simulate(terrain: Terrain, mission: Mission, params: ControllerParams | None
 
 
 class _Accumulator:
-    """Running per-vehicle sums for :class:`BatchSummary`, updated once per period."""
+    """Running per-vehicle sums for :class:`BatchSummary`, updated from chunks of rows (K, N)."""
 
-    def __init__(self, n: int, target_agl_m: NDArray[np.float64]) -> None:
+    def __init__(self, n: int, target_agl_m: NDArray[np.float64], period_s: float) -> None:
         self.target = target_agl_m
+        self.period_s = period_s
         self.count = np.zeros(n)
         self.sum = np.zeros(n)
         self.sq = np.zeros(n)
@@ -254,25 +267,30 @@ class _Accumulator:
         self.flight_time_s = np.full(n, np.nan)
         self.completed = np.zeros(n, bool)
 
-    def add(self, active, agl, error, velocity, period_s) -> None:
-        dev = agl - self.target
+    def add(self, rows: dict[str, NDArray[np.float64]]) -> None:
+        active = rows["active"]
         w = active.astype(float)
-        self.count += w
-        self.sum += w * dev
-        self.sq += w * dev * dev
-        self.max_abs = np.where(active, np.maximum(self.max_abs, np.abs(dev)), self.max_abs)
-        self.min_agl = np.where(active, np.minimum(self.min_agl, agl), self.min_agl)
-        self.below_half_s += w * (agl < 0.5 * self.target) * period_s
+        agl = rows["agl_m"]
+        dev = agl - self.target
+        self.count += w.sum(axis=0)
+        self.sum += (w * dev).sum(axis=0)
+        self.sq += (w * dev * dev).sum(axis=0)
+        self.max_abs = np.maximum(self.max_abs, np.where(active, np.abs(dev), 0.0).max(axis=0))
+        self.min_agl = np.minimum(self.min_agl, np.where(active, agl, np.inf).min(axis=0))
+        self.below_half_s += (w * (agl < 0.5 * self.target)).sum(axis=0) * self.period_s
+        error = rows["error_m"]
         finite = active & np.isfinite(error)
         e = np.where(finite, error, 0.0)
-        self.err_count += finite
-        self.err_sum += e
-        self.err_sq += e * e
-        # distance flown over the period, from the velocity at its start
-        self.hdist += w * np.hypot(velocity[:, 0], velocity[:, 1]) * period_s
-        self.vdist += w * np.abs(velocity[:, 2]) * period_s
+        self.err_count += finite.sum(axis=0)
+        self.err_sum += e.sum(axis=0)
+        self.err_sq += (e * e).sum(axis=0)
+        # distance flown over each period, from the velocity at its start
+        self.hdist += (w * np.hypot(rows["v_east_mps"], rows["v_north_mps"])).sum(axis=0) * self.period_s
+        self.vdist += (w * np.abs(rows["v_up_mps"])).sum(axis=0) * self.period_s
+        # energy is cumulative: its value on the last active row is the largest on active rows
+        self.energy_j = np.maximum(self.energy_j, np.where(active, rows["energy_j"], 0.0).max(axis=0))
 
-    def finish(self, done, t_s, timed_out: bool = False) -> None:
+    def finish(self, done: NDArray[np.bool_], t_s: float, timed_out: bool = False) -> None:
         new = done & np.isnan(self.flight_time_s)
         self.flight_time_s = np.where(new, t_s, self.flight_time_s)
         if not timed_out:

@@ -38,7 +38,7 @@ class Grid:
         """Add ``tile`` if it lies on this grid (same CRS, cell size, origin modulo whole cells)."""
         if not same_crs(self.crs, tile.crs):
             return False
-        rel = ~self.transform * tile.transform  # tile pixel -> grid pixel
+        rel = ~self.transform @ tile.transform  # tile pixel -> grid pixel
         a, b, c, d, e, f = rel[:6]
         if abs(a - 1) > 1e-9 or abs(e - 1) > 1e-9 or abs(b) > 1e-9 or abs(d) > 1e-9:
             return False
@@ -53,13 +53,15 @@ class Grid:
         r_min = min(r for r, _ in self.offsets)
         c_min = min(c for _, c in self.offsets)
         if r_min or c_min:
-            self.transform = self.transform * Affine.translation(c_min, r_min)
+            self.transform = self.transform @ Affine.translation(c_min, r_min)
             self.offsets = [(r - r_min, c - c_min) for r, c in self.offsets]
         self.rows = max(r + t.height for (r, _), t in zip(self.offsets, self.tiles))
         self.cols = max(c + t.width for (_, c), t in zip(self.offsets, self.tiles))
         inv = ~self.transform
         self._inv = tuple(float(v) for v in inv[:6])
         self._single = len(self.tiles) == 1
+        # last block used by scalar queries: (quad rows lo, hi, cols lo, hi, block, block row0, block col0)
+        self._memo: tuple[int, int, int, int, NDArray[np.float32], int, int] | None = None
 
     # -- coordinates -----------------------------------------------------------------------------
 
@@ -70,7 +72,7 @@ class Grid:
 
     def hull_bounds(self) -> tuple[float, float, float, float]:
         """(xmin, ymin, xmax, ymax) of the cell-centre hull: where bilinear heights exist."""
-        pts = [self.transform * (c + 0.5, r + 0.5) for r in (0, self.rows - 1) for c in (0, self.cols - 1)]
+        pts = [self.transform @ (c + 0.5, r + 0.5) for r in (0, self.rows - 1) for c in (0, self.cols - 1)]
         xs, ys = [p[0] for p in pts], [p[1] for p in pts]
         return min(xs), min(ys), max(xs), max(ys)
 
@@ -143,40 +145,64 @@ class Grid:
             return OUTSIDE, math.nan
         rr = min(max(rr, 0.0), self.rows - 1.0)
         cc = min(max(cc, 0.0), self.cols - 1.0)
-        i0 = int(rr)
-        if i0 > self.rows - 2:
-            i0 = self.rows - 2
-        j0 = int(cc)
-        if j0 > self.cols - 2:
-            j0 = self.cols - 2
-        for (r0, c0), t in zip(self.offsets, self.tiles):
+        i0 = min(int(rr), self.rows - 2)
+        j0 = min(int(cc), self.cols - 2)
+        memo = self._memo
+        if memo is not None and memo[0] <= i0 < memo[1] and memo[2] <= j0 < memo[3]:
+            blk = memo[4]
+            li, lj = i0 - memo[5], j0 - memo[6]
+        else:
+            found = self._quad_block(i0, j0)
+            if found is None:  # the quad straddles tiles, or an earlier tile holds one of its cells
+                hv, st = self.bilinear(np.array([x]), np.array([y]))
+                return int(st[0]), float(hv[0])
+            blk, r_lo, c_lo = found
+            li, lj = i0 - r_lo, j0 - c_lo
+        fr, fc = rr - i0, cc - j0
+        z00 = blk.item(li, lj)
+        z01 = blk.item(li, lj + 1)
+        z10 = blk.item(li + 1, lj)
+        z11 = blk.item(li + 1, lj + 1)
+        h = (z00 * (1.0 - fc) + z01 * fc) * (1.0 - fr) + (z10 * (1.0 - fc) + z11 * fc) * fr  # as bilinear()
+        if h == h:
+            return OK, h
+        hv, st = self.bilinear(np.array([x]), np.array([y]))  # a void (a later tile may fill it) or NaN at zero weight
+        return int(st[0]), float(hv[0])
+
+    def _quad_block(self, i0: int, j0: int) -> tuple[NDArray[np.float32], int, int] | None:
+        """(block, its first grid row, first grid col) holding the quad at (i0, j0) in the tile that has priority.
+
+        Remembers the block (one block beyond the cache bound) for the next scalar queries, for the
+        quads in it that no earlier tile touches.
+        """
+        for k, ((r0, c0), t) in enumerate(zip(self.offsets, self.tiles)):
             li, lj = i0 - r0, j0 - c0
             if li < -1 or lj < -1 or li >= t.height or lj >= t.width:
                 continue  # this tile holds none of the four cells
             if li < 0 or lj < 0 or li + 1 >= t.height or lj + 1 >= t.width:
-                break  # quad straddles a tile edge: general path
-            bi = li // t.block_rows
-            if bi >= t.n_block_rows:
-                bi = t.n_block_rows - 1
-            bj = lj // t.block_cols
-            if bj >= t.n_block_cols:
-                bj = t.n_block_cols - 1
+                return None
+            bi = min(li // t.block_rows, t.n_block_rows - 1)
+            bj = min(lj // t.block_cols, t.n_block_cols - 1)
             blk = t.block(bi, bj)
-            li -= bi * t.block_rows
-            lj -= bj * t.block_cols
-            z00 = blk.item(li, lj)
-            z01 = blk.item(li, lj + 1)
-            z10 = blk.item(li + 1, lj)
-            z11 = blk.item(li + 1, lj + 1)
-            fr, fc = rr - i0, cc - j0
-            h = ((z00 * (1 - fc) + z01 * fc) * (1 - fr) if fr < 1.0 else 0.0) + ((z10 * (1 - fc) + z11 * fc) * fr if fr > 0.0 else 0.0)
-            if h == h:
-                return OK, h
-            if fc in (0.0, 1.0) or not self._single:
-                break  # NaN may sit on a zero-weight corner, or a later tile may fill the void
-            return VOID, math.nan
-        hv, st = self.bilinear(np.array([x]), np.array([y]))
-        return int(st[0]), float(hv[0])
+            r_lo, c_lo = r0 + bi * t.block_rows, c0 + bj * t.block_cols
+            rect = [r_lo, r_lo + blk.shape[0] - 1, c_lo, c_lo + blk.shape[1] - 1]  # quad top-lefts in [lo, hi)
+            for (er, ec), e in zip(self.offsets[:k], self.tiles[:k]):
+                # quads touching tile e have top-left rows in [er - 1, er + height), cols likewise
+                if not (rect[0] < er + e.height and er - 1 < rect[1] and rect[2] < ec + e.width and ec - 1 < rect[3]):
+                    continue
+                options = []
+                if i0 >= er + e.height:
+                    options.append([er + e.height, rect[1], rect[2], rect[3]])
+                if i0 < er - 1:
+                    options.append([rect[0], er - 1, rect[2], rect[3]])
+                if j0 >= ec + e.width:
+                    options.append([rect[0], rect[1], ec + e.width, rect[3]])
+                if j0 < ec - 1:
+                    options.append([rect[0], rect[1], rect[2], ec - 1])
+                rect = max(options, key=lambda o: (o[1] - o[0]) * (o[3] - o[2]))
+            self._memo = (rect[0], rect[1], rect[2], rect[3], blk, r_lo, c_lo)
+            return blk, r_lo, c_lo
+        return None
 
     def max_in_radius(self, rr: NDArray[np.float64], cc: NDArray[np.float64], jac: NDArray[np.float64],
                       radius_m: float) -> tuple[NDArray[np.float64], NDArray[np.int8]]:

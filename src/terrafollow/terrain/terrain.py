@@ -1,11 +1,24 @@
 """The terrain model: one or more DEM files queried as one surface in WGS84 or a local frame.
 
-Heights are bilinear on cell centres, in the DEM's vertical datum (:attr:`Terrain.vertical_datum`;
-never converted, see :mod:`terrafollow.terrain.datum`). Coverage is the area spanned by cell centres:
-bilinear needs four cells, so the outer half cell of a mosaic is outside coverage. Points outside it
-raise :class:`OutsideCoverageError`, points whose non-zero-weight neighbours include a no-data cell
-raise :class:`NoDataError`; no height is ever read as 0 m. Files are read block by block into an LRU
-cache of ``cache_bytes``; files under half the cache are read whole.
+- Files: any raster GDAL reads, through rasterio (GeoTIFF/COG, ESRI ASCII, SRTM .hgt, ...); band 1.
+- CRS: queries are WGS84 lat/lon (or a :class:`LocalFrame`), transformed with cached pyproj
+  Transformers to each raster's horizontal CRS (no pyproj call at all for EPSG:4326 rasters). A raster
+  without a CRS needs ``crs=``; a ``crs=`` that contradicts a file's own CRS is an error.
+- Heights: bilinear on cell centres, in the DEM's vertical datum (:attr:`Terrain.vertical_datum`),
+  never converted between datums: no PROJ geoid grid is bundled, see :mod:`terrafollow.terrain.datum`.
+- Coverage is the area spanned by cell centres (bilinear needs four cells), so the outer half cell of a
+  mosaic is outside coverage. Outside it: :class:`OutsideCoverageError`; a no-data cell among the
+  non-zero-weight neighbours: :class:`NoDataError`. No height is ever read as 0 m. Batch queries can
+  return a mask instead (``with_mask=True``).
+- Mosaics: tiles on one aligned grid act as one raster (seams interpolate across files); where tiles
+  overlap, the first file in the given order with a valid cell wins. Tiles in different CRSs or grids
+  are tried in order.
+- Memory: files are read block by block (512 x 512 cells, aligned to the file's own blocks) into an
+  LRU cache bounded by ``cache_bytes`` (float32, NaN for no data); files under half the cache are read
+  whole. GDAL's own block cache is capped at 4 MB during reads.
+- Smoothing (``smoothing_m`` = Gaussian sigma in metres): a local-linear Gaussian smoother applied to
+  each block read with a 3-sigma margin; it keeps voids void and planes unchanged, and does not reach
+  across file seams (each file is smoothed on its own, edge-corrected).
 """
 
 from __future__ import annotations

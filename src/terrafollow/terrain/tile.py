@@ -27,7 +27,7 @@ _GEOD = Geod(ellps="WGS84")
 _TARGET_BLOCK_CELLS = 512
 # GDAL keeps its own block cache (default 5 % of RAM); reads run with this cap so memory stays
 # bounded by ``cache_bytes`` plus this.
-GDAL_CACHE_BYTES = 8 << 20
+GDAL_CACHE_BYTES = 4 << 20
 
 
 def _horizontal(crs: CRS) -> CRS:
@@ -147,7 +147,7 @@ class Tile:
         a, b, _, d, e, _ = self.transform[:6]
         dx_units, dy_units = math.hypot(a, d), math.hypot(b, e)
         if self.crs.is_geographic:
-            lon_c, lat_c = self.transform * (self.width / 2, self.height / 2)
+            lon_c, lat_c = self.transform @ (self.width / 2, self.height / 2)
             lat_c = max(-89.0, min(89.0, lat_c))
             _, _, dx = _GEOD.inv(lon_c, lat_c, lon_c + dx_units, lat_c)
             _, _, dy = _GEOD.inv(lon_c, lat_c - dy_units / 2, lon_c, lat_c + dy_units / 2)
@@ -225,7 +225,7 @@ class Tile:
         total = self.height * self.width
         voids = 0
         lo, hi = math.inf, -math.inf
-        step = max(1, (4 << 20) // max(1, self.width))
+        step = max(1, (1 << 20) // self.width)  # about 1 M cells per read
         for r0 in range(0, self.height, step):
             arr = self._read(r0, 0, min(step, self.height - r0), self.width)
             finite = np.isfinite(arr)

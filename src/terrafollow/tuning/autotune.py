@@ -3,14 +3,13 @@
 The optimiser is SciPy's ``differential_evolution`` (seeded, bounded, no gradient: the score of a
 flight is piecewise and noisy in the gains). It runs *vectorised*: each generation's whole
 population is one sweep, i.e. one batched simulation per training mission, spread over local cores
-or a Dask cluster by :func:`~terrafollow.tuning.sweep.run_sweep`, with the same checkpoint/resume.
+or a Dask cluster by :func:`~terrafollow.tuning.missions.sweep_missions`, with the same checkpoint/resume.
 Candidates are rounded to the resolution a user would set (0.01 for gains, 0.1 m for look-ahead),
 so a resumed run finds its evaluations in the checkpoint again.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 from collections.abc import Mapping, Sequence
@@ -22,8 +21,8 @@ from tqdm import tqdm
 
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError
-from terrafollow.tuning.missions import MissionSetup, evaluate_mission_chunk
-from terrafollow.tuning.sweep import Config, Grid, Row, SweepResult, default_workers, run_sweep
+from terrafollow.tuning.missions import MissionSetup, sweep_missions
+from terrafollow.tuning.sweep import Config, Grid, Row, SweepResult, config_key
 
 PAPER_LOOK_AHEAD_M = 8.0
 """The paper's look-ahead for scenario A (Table 1; 4 m was best in scenario B, Table 3)."""
@@ -34,18 +33,17 @@ DEFAULT_BOUNDS: Mapping[str, tuple[float, float]] = {"kp": (0.1, 3.0), "kd": (0.
 RESOLUTION: Mapping[str, int] = {"kp": 2, "kd": 2, "look_ahead_m": 1}  # decimals kept
 
 
-def mission_sweep(grid: Grid, setup: MissionSetup, *, chunk_size: int | None = None, workers: int | None = None,
-                  scheduler: str | None = None, checkpoint: str | Path | None = None,
-                  progress: bool = True, desc: str = "mission sweep") -> SweepResult:
+def mission_sweep(grid: Grid, setup: MissionSetup, *, workers: int | None = None, scheduler: str | None = None,
+                  checkpoint: str | Path | None = None, progress: bool = True,
+                  desc: str = "mission sweep") -> SweepResult:
     """Every configuration of ``grid`` (axes among kp, kd, look_ahead_m) flown on every case of ``setup``.
 
-    Default chunk: the grid split evenly over the workers (one batched simulation per worker and case).
+    One batched simulation per case holds the whole grid; cases run in parallel. ``evaluated`` and
+    ``resumed`` count (case, configuration) pairs.
     """
-    configs = grid.configs()
-    n_workers = default_workers() if workers is None else workers
-    size = chunk_size or max(1, math.ceil(len(configs) / max(1, n_workers)))
-    return run_sweep(functools.partial(evaluate_mission_chunk, setup=setup), configs, chunk_size=size,
-                     workers=workers, scheduler=scheduler, checkpoint=checkpoint, progress=progress, desc=desc)
+    per_case, rows = sweep_missions(grid.configs(), setup, workers=workers, scheduler=scheduler,
+                                    checkpoint=checkpoint, progress=progress, desc=desc)
+    return SweepResult(rows=tuple(rows), evaluated=per_case.evaluated, resumed=per_case.resumed)
 
 
 def best_of(result: SweepResult) -> Row:
@@ -62,7 +60,7 @@ class AutoTuneResult:
 
     best: Config
     train_score: float
-    evaluations: int
+    evaluations: int  # distinct configurations scored
     generations: int
     message: str
 
@@ -85,8 +83,6 @@ def auto_tune(setup: MissionSetup, *, bounds: Mapping[str, tuple[float, float]] 
             raise ConfigurationError(f"cannot tune {name!r}: choose among {sorted(RESOLUTION)}")
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
             raise ConfigurationError(f"bounds of {name} must satisfy 0 <= low < high, got {lo}, {hi}")
-    n_workers = default_workers() if workers is None else workers
-    evaluator = functools.partial(evaluate_mission_chunk, setup=setup)
     seen: dict[tuple[float, ...], float] = {}
     bar = tqdm(total=maxiter + 1, desc="auto-tune (generations)", file=sys.stderr, disable=not progress,
                dynamic_ncols=True)
@@ -96,9 +92,9 @@ def auto_tune(setup: MissionSetup, *, bounds: Mapping[str, tuple[float, float]] 
 
     def objective(xs: np.ndarray) -> np.ndarray:
         configs = [to_config(x) for x in np.atleast_2d(xs.T)]
-        result = run_sweep(evaluator, configs, chunk_size=max(1, math.ceil(len(configs) / max(1, n_workers))),
-                           workers=workers, scheduler=scheduler, checkpoint=checkpoint, progress=False)
-        by_key = {tuple(r[n] for n in names): r["score"] for r in result.rows}
+        _, rows = sweep_missions(configs, setup, workers=workers, scheduler=scheduler, checkpoint=checkpoint,
+                                 progress=False)
+        by_key = {tuple(r[n] for n in names): r["score"] for r in rows}
         seen.update(by_key)
         bar.update(1)
         scores = np.array([by_key[tuple(c[n] for n in names)] for c in configs])
@@ -124,11 +120,8 @@ def compare(configs: Mapping[str, Config], setup: MissionSetup, *, workers: int 
     """Each named configuration flown on the same runs (one batch per case, same sensor seed)."""
     names = list(configs)
     full = [{**PAPER_CONFIG, **configs[n]} for n in names]
-    result = run_sweep(functools.partial(evaluate_mission_chunk, setup=setup), full, chunk_size=len(full),
-                       workers=workers, scheduler=scheduler, progress=progress, desc="comparison")
-    from terrafollow.tuning.sweep import config_key
-
-    by_key = {config_key({k: r[k] for k in PAPER_CONFIG}): r for r in result.rows}
+    _, rows = sweep_missions(full, setup, workers=workers, scheduler=scheduler, progress=progress, desc="comparison")
+    by_key = {config_key({k: r[k] for k in PAPER_CONFIG}): r for r in rows}
     return {n: by_key[config_key(c)] for n, c in zip(names, full)}
 
 

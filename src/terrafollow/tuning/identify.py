@@ -118,45 +118,32 @@ def _read_tlog(path: Path) -> StepLog:
                    alt_m=np.array(alt), source=str(path))
 
 
-def replay_true(log: StepLog, vehicle) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """True altitude (m) of ``vehicle`` (VehicleParams) driven open-loop by the logged commands.
+def replay(log: StepLog, vehicle) -> NDArray[np.float64]:
+    """Altitude the controller would read (M,) if the logged commands drove ``vehicle`` (VehicleParams).
 
-    Returns times (K,) from the first command, one per physics step, and the altitudes (K,). The
-    model starts hovering at the logged altitude at the first command.
+    The model (its own sensing: delay and filtering) starts hovering at the logged altitude at the
+    first command; samples before the first command are not modelled (hover at that altitude).
     """
     from terrafollow.vehicle.multicopter import Multicopter
 
     start = float(np.interp(log.cmd_t_s[0], log.alt_t_s, log.alt_m))
     veh = Multicopter(vehicle, np.array([[0.0, 0.0, start]]))
-    dt = vehicle.physics_dt_s
-    t_end = max(float(log.alt_t_s[-1]), float(log.cmd_t_s[-1]))
-    times, alts = [float(log.cmd_t_s[0])], [start]
+    # events: (time, order, index); at equal times the altitude is read before the command is sent
+    events = sorted([(float(t), 0, i) for i, t in enumerate(log.alt_t_s) if t >= log.cmd_t_s[0]]
+                    + [(float(t), 1, i) for i, t in enumerate(log.cmd_t_s)])
+    out = np.full(len(log.alt_t_s), start)
     now = float(log.cmd_t_s[0])
     cmd = np.zeros((1, 3))
-    nxt = list(log.cmd_t_s[1:]) + [t_end]
-    for i, t_next in enumerate(nxt):
-        cmd[0, 2] = log.cmd_v_up_mps[i]
-        veh.set_velocity_command(cmd)
-        while now < t_next - 1e-9:
-            step = min(dt, t_next - now)
-            veh.advance(step)
-            now += step
-            times.append(now)
-            alts.append(float(veh.position_m[0, 2]))
-    return np.array(times), np.array(alts)
-
-
-def sensed_altitude(log: StepLog, times: NDArray[np.float64], alts: NDArray[np.float64],
-                    delay_s: float) -> NDArray[np.float64]:
-    """Altitude read at the logged sample times (M,): the true altitude ``delay_s`` earlier (linear, as
-    ``Multicopter.sense``), hover before the first command."""
-    return np.interp(log.alt_t_s - delay_s, times, alts, left=alts[0], right=alts[-1])
-
-
-def replay(log: StepLog, vehicle) -> NDArray[np.float64]:
-    """Altitude the controller would read (M,) if the logged commands drove ``vehicle`` (VehicleParams)."""
-    times, alts = replay_true(log, vehicle)
-    return sensed_altitude(log, times, alts, vehicle.sensing_delay_s)
+    for t, kind, i in events:
+        if t > now:
+            veh.advance(t - now)
+            now = t
+        if kind == 0:
+            out[i] = veh.sense().alt_m[0]
+        else:
+            cmd[0, 2] = log.cmd_v_up_mps[i]
+            veh.set_velocity_command(cmd)
+    return out
 
 
 @dataclass(frozen=True)
@@ -173,11 +160,11 @@ class Identification:
 def identify(log: StepLog, base=None) -> Identification:
     """Least-squares fit of ``IDENTIFIED`` starting from ``base`` (VehicleParams, default the defaults).
 
-    The fit is global then local: a log-spaced grid over acceleration and jerk limits, each replayed
-    once, with the delay scanned cheaply on the replayed trajectory (the delay only shifts what is
-    read); then bounded least squares over all three from the best grid point.
+    The fit is global then local (the residual has narrow valleys and local minima where a longer
+    delay trades against a higher acceleration limit): seeded differential evolution over the
+    bounds (log space for the limits), polished by bounded least squares. About 300 replays.
     """
-    from scipy.optimize import least_squares
+    from scipy.optimize import differential_evolution, least_squares
 
     from terrafollow.vehicle.params import VehicleParams
 
@@ -186,7 +173,6 @@ def identify(log: StepLog, base=None) -> Identification:
     y = log.alt_m[keep]
     lo = np.array([BOUNDS[n][0] for n in IDENTIFIED])
     hi = np.array([BOUNDS[n][1] for n in IDENTIFIED])
-    delays = np.arange(lo[2], hi[2] + 1e-9, 0.02)
 
     def vehicle_at(accel: float, jerk: float, delay: float = 0.0):
         return replace(base, wpnav_accel_z_mps2=float(accel), psc_jerk_z_mps3=float(jerk), sensing_delay_s=float(delay))
@@ -194,24 +180,14 @@ def identify(log: StepLog, base=None) -> Identification:
     def centred(r: NDArray[np.float64]) -> NDArray[np.float64]:
         return r - r.mean()
 
-    best_cost, start = np.inf, None
-    for accel in np.geomspace(lo[0], hi[0], 15):
-        for jerk in np.geomspace(lo[1], hi[1], 7):
-            times, alts = replay_true(log, vehicle_at(accel, jerk))
-            for d in delays:
-                c = float(np.sum(centred(y - sensed_altitude(log, times, alts, d)[keep]) ** 2))
-                if c < best_cost:
-                    best_cost, start = c, np.array([accel, jerk, d])
-
     def residual(z: NDArray[np.float64]) -> NDArray[np.float64]:
-        accel, jerk, d = np.exp(z[0]), np.exp(z[1]), z[2]
-        times, alts = replay_true(log, vehicle_at(accel, jerk))
-        return centred(y - sensed_altitude(log, times, alts, d)[keep])
+        return centred(y - replay(log, vehicle_at(np.exp(z[0]), np.exp(z[1]), z[2]))[keep])
 
     zlo = np.array([np.log(lo[0]), np.log(lo[1]), lo[2]])
     zhi = np.array([np.log(hi[0]), np.log(hi[1]), hi[2]])
-    z0 = np.clip(np.array([np.log(start[0]), np.log(start[1]), start[2]]), zlo + 1e-6, zhi - 1e-6)
-    res = least_squares(residual, z0, bounds=(zlo, zhi), diff_step=1e-2, xtol=1e-8)
+    coarse = differential_evolution(lambda z: float(np.sum(residual(z) ** 2)), list(zip(zlo, zhi)), popsize=5,
+                                    maxiter=15, tol=1e-3, rng=0, polish=False)
+    res = least_squares(residual, np.clip(coarse.x, zlo, zhi), bounds=(zlo, zhi), diff_step=1e-3)
     x = np.array([np.exp(res.x[0]), np.exp(res.x[1]), res.x[2]])
     r = residual(res.x)
     return Identification(vehicle=vehicle_at(*x), fitted={n: float(v) for n, v in zip(IDENTIFIED, x)},

@@ -1,9 +1,10 @@
 """Mission-level tuning: sets of missions over DEMs, generated routes, and the batched mission evaluator.
 
 A :class:`MissionCase` is one mission over one DEM (paths, so a case travels to another process or a
-Dask worker and is opened there). The evaluator flies every configuration of a chunk (``kp``, ``kd``,
-``look_ahead_m``) as one vehicle of one ``terrafollow.sim.simulator.simulate_batch`` per case and
-scores it.
+Dask worker and is opened there). A sweep over missions is cut into one chunk per case: all
+configurations (``kp``, ``kd``, ``look_ahead_m``) of a sweep fly that case as the vehicles of one
+``terrafollow.sim.simulator.simulate_batch`` (its cost per control period barely grows with the
+number of vehicles), and the cases are spread over the cores or the Dask workers.
 
 Score of one configuration on one case (lower is better)::
 
@@ -98,17 +99,19 @@ def random_routes(dem: tuple[str, ...], count: int, *, seed: int, legs: int = 2,
     the route (sampled every ``sample_m``, also sideways) must be valid DEM data, so a vehicle that
     overshoots a corner stays over covered ground.
     """
-    from terrafollow.geodesy import LocalFrame
+    from terrafollow.geodesy import LocalFrame, distance_m
 
     terrain = open_terrain(tuple(dem))
     west, south, east, north = terrain.bounds_wgs84
+    diagonal_m = float(distance_m(south, west, north, east))
     rng = np.random.default_rng(seed)
     cases: list[MissionCase] = []
     attempts = 0
     while len(cases) < count:
         attempts += 1
-        if attempts > 200 * count:
-            raise ConfigurationError(f"{dem}: could not place {count} routes of {legs} x {leg_m:g} m inside the DEM")
+        if leg_m + 2 * margin_m > diagonal_m or attempts > 200 * count:
+            raise ConfigurationError(f"{dem}: could not place {count} routes of {legs} x {leg_m:g} m inside the DEM "
+                                     f"(its bounds span {diagonal_m:.0f} m corner to corner)")
         lat0 = rng.uniform(south, north)
         lon0 = rng.uniform(west, east)
         frame = LocalFrame(float(lat0), float(lon0))
@@ -118,9 +121,11 @@ def random_routes(dem: tuple[str, ...], count: int, *, seed: int, legs: int = 2,
             if i:
                 heading += rng.uniform(-math.pi / 2, math.pi / 2)
             pts.append(pts[-1] + leg_m * np.array([math.sin(heading), math.cos(heading)]))
+        lat, lon = frame.to_geodetic(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
+        if np.any((lat < south) | (lat > north) | (lon < west) | (lon > east)):
+            continue  # a waypoint outside the DEM's bounds: reject before sampling the route
         if not _covered(terrain, frame, np.array(pts), margin_m, sample_m):
             continue
-        lat, lon = frame.to_geodetic(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
         cases.append(MissionCase(name=f"{prefix}{len(cases)}", dem=tuple(dem),
                                  waypoints=tuple((float(a), float(b)) for a, b in zip(lat, lon)),
                                  target_agl_m=target_agl_m))
@@ -188,55 +193,98 @@ class MissionSetup:
             raise ConfigurationError(f"replicates must be >= 1, got {self.replicates}")
 
 
-def evaluate_mission_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
-    """Sweep evaluator: every configuration of the chunk flies every case in one batched simulation.
+CASE_KEY = "case"
+"""Configuration key naming the case (its index in ``MissionSetup.cases``) in per-case sweeps."""
 
-    Configurations carry ``kp``, ``kd`` and ``look_ahead_m`` (missing ones take the paper's values).
-    Rows: per case ``<case>:agl_rms_m``, ``<case>:agl_std_m``, ``<case>:flight_time_s``,
-    ``<case>:min_agl_m``, ``<case>:score``; and ``agl_rms_m``, ``flight_time_s`` (means over cases) and
-    ``score`` (mean of case scores).
+CASE_METRICS = ("agl_rms_m", "agl_std_m", "flight_time_s", "min_agl_m", "score")
+
+
+def evaluate_case_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
+    """Sweep evaluator: the chunk's configurations fly one case (``chunk[0]["case"]``) in one batched simulation.
+
+    Configurations carry ``kp``, ``kd`` and ``look_ahead_m`` (missing ones take the paper's values) and
+    the case index. Rows: ``agl_rms_m``, ``agl_std_m``, ``flight_time_s``, ``min_agl_m``, ``score``.
     """
     from terrafollow.control import ControllerParams
     from terrafollow.control.pd import PAPER_KD, PAPER_KP
     from terrafollow.sim.simulator import SimulationError, simulate_batch
     from terrafollow.vehicle import VehicleParams, max_level_speed_mps
 
+    index = {int(c[CASE_KEY]) for c in chunk}
+    if len(index) != 1:
+        raise ConfigurationError(f"a mission chunk must hold one case, got cases {sorted(index)}")
+    case = setup.cases[index.pop()]
     n = len(chunk)
     reps = setup.replicates
     vehicle = setup.vehicle if setup.vehicle is not None else VehicleParams()
     kp = np.array([c.get("kp", PAPER_KP) for c in chunk], float)
     kd = np.array([c.get("kd", PAPER_KD) for c in chunk], float)
     la = np.array([c.get("look_ahead_m", 8.0) for c in chunk], float)
-    rows: list[Row] = [{} for _ in chunk]
-    scores = np.zeros((len(setup.cases), n))
-    rms_all = np.zeros((len(setup.cases), n))
-    time_all = np.zeros((len(setup.cases), n))
-    for j, case in enumerate(setup.cases):
-        mission = _load(case)
-        terrain = open_terrain(case.dem)
-        params = ControllerParams(target_agl_m=case.target_agl_m, kp=np.repeat(kp, reps), kd=np.repeat(kd, reps),
-                                  look_ahead_m=np.repeat(la, reps), max_v_hor_mps=setup.score.max_v_hor_mps)
-        try:
-            full = simulate_batch(terrain, mission, params, vehicle, n=n * reps, seed=setup.seed, record=False).summary
-        except SimulationError as exc:
-            raise TerrafollowError(f"mission case {case.name!r}: {exc}") from None
-        s = _ReplicateMeans(full, n, reps)
-        ideal_s = mission.length_m / min(setup.score.max_v_hor_mps, float(max_level_speed_mps(
-            vehicle, terrain.height_m(float(mission.lat_deg[0]), float(mission.lon_deg[0])) + case.target_agl_m)))
-        ok = s.completed & (s.min_agl_m > 0)
-        score = np.where(ok, s.agl_error_rms_m + setup.score.time_weight_m * (s.flight_time_s / ideal_s - 1.0),
-                         np.inf)
-        scores[j], rms_all[j], time_all[j] = score, s.agl_error_rms_m, s.flight_time_s
-        for i in range(n):
-            rows[i].update({f"{case.name}:agl_rms_m": float(s.agl_error_rms_m[i]),
-                            f"{case.name}:agl_std_m": float(s.agl_error_std_m[i]),
-                            f"{case.name}:flight_time_s": float(s.flight_time_s[i]),
-                            f"{case.name}:min_agl_m": float(s.min_agl_m[i]),
-                            f"{case.name}:score": float(score[i])})
-    for i in range(n):
-        rows[i].update({"agl_rms_m": float(rms_all[:, i].mean()), "flight_time_s": float(time_all[:, i].mean()),
-                        "score": float(scores[:, i].mean())})
-    return rows
+    mission = _load(case)
+    terrain = open_terrain(case.dem)
+    params = ControllerParams(target_agl_m=case.target_agl_m, kp=np.repeat(kp, reps), kd=np.repeat(kd, reps),
+                              look_ahead_m=np.repeat(la, reps), max_v_hor_mps=setup.score.max_v_hor_mps)
+    try:
+        full = simulate_batch(terrain, mission, params, vehicle, n=n * reps, seed=setup.seed, record=False).summary
+    except SimulationError as exc:
+        raise TerrafollowError(f"mission case {case.name!r}: {exc}") from None
+    s = _ReplicateMeans(full, n, reps)
+    ideal_s = mission.length_m / min(setup.score.max_v_hor_mps, float(max_level_speed_mps(
+        vehicle, terrain.height_m(float(mission.lat_deg[0]), float(mission.lon_deg[0])) + case.target_agl_m)))
+    ok = s.completed & (s.min_agl_m > 0)
+    score = np.where(ok, s.agl_error_rms_m + setup.score.time_weight_m * (s.flight_time_s / ideal_s - 1.0), np.inf)
+    return [{"agl_rms_m": float(s.agl_error_rms_m[i]), "agl_std_m": float(s.agl_error_std_m[i]),
+             "flight_time_s": float(s.flight_time_s[i]), "min_agl_m": float(s.min_agl_m[i]),
+             "score": float(score[i])} for i in range(n)]
+
+
+def combine_cases(configs: Sequence[Config], case_rows: Sequence[Row], setup: MissionSetup) -> list[Row]:
+    """Per-configuration rows from per-(case, configuration) rows.
+
+    Each row: the configuration, ``<case>:<metric>`` for every case and metric, and ``agl_rms_m``,
+    ``flight_time_s``, ``score`` as means over the cases.
+    """
+    from terrafollow.tuning.sweep import config_key
+
+    by_key = {config_key(r_cfg): r for r_cfg, r in
+              ((({k: v for k, v in r.items() if k not in CASE_METRICS}), r) for r in case_rows)}
+    out: list[Row] = []
+    for c in configs:
+        row: Row = dict(c)
+        per_case = []
+        for j, case in enumerate(setup.cases):
+            r = by_key[config_key({**c, CASE_KEY: float(j)})]
+            row.update({f"{case.name}:{m}": r[m] for m in CASE_METRICS})
+            per_case.append(r)
+        row.update({"agl_rms_m": float(np.mean([r["agl_rms_m"] for r in per_case])),
+                    "flight_time_s": float(np.mean([r["flight_time_s"] for r in per_case])),
+                    "score": float(np.mean([r["score"] for r in per_case]))})
+        out.append(row)
+    return out
+
+
+def evaluate_mission_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
+    """Every configuration of ``chunk`` on every case of ``setup``, in this process; rows as ``combine_cases``."""
+    case_rows = []
+    for j in range(len(setup.cases)):
+        cfgs = [{**c, CASE_KEY: float(j)} for c in chunk]
+        case_rows += [{**c, **r} for c, r in zip(cfgs, evaluate_case_chunk(cfgs, setup))]
+    return [{k: v for k, v in r.items() if k not in chunk[0]} for r in combine_cases(chunk, case_rows, setup)]
+
+
+def sweep_missions(configs: Sequence[Config], setup: MissionSetup, *, workers: int | None = None,
+                   scheduler: str | None = None, checkpoint=None, progress: bool = True,
+                   desc: str = "missions"):
+    """Run ``configs`` on every case: one chunk per case (all configurations in one batch), cases spread
+    over the workers or the Dask cluster, checkpointed per (case, configuration). Returns
+    (``SweepResult`` of the per-case rows, combined rows per configuration as ``combine_cases``)."""
+    from terrafollow.tuning.sweep import config_key, run_sweep
+
+    unique = list({config_key(c): dict(c) for c in configs}.values())
+    expanded = [{**c, CASE_KEY: float(j)} for j in range(len(setup.cases)) for c in unique]
+    result = run_sweep(functools.partial(evaluate_case_chunk, setup=setup), expanded, chunk_size=len(unique),
+                       workers=workers, scheduler=scheduler, checkpoint=checkpoint, progress=progress, desc=desc)
+    return result, combine_cases(unique, result.rows, setup)
 
 
 class _ReplicateMeans:

@@ -51,10 +51,17 @@ def isa_density_kgpm3(alt_amsl_m: ArrayLike) -> NDArray[np.float64]:
 
 
 def drag_force_n(params: VehicleParams, velocity_mps: ArrayLike, density_kgpm3: ArrayLike) -> NDArray[np.float64]:
-    """Per-axis quadratic drag (N, shape (N, 3) ENU), opposing the airspeed (m/s, (N, 3))."""
+    """Quadratic drag (N, shape (N, 3) ENU) opposing the airspeed (m/s, (N, 3)).
+
+    Horizontal: -rho/2 CdA |v_h| v_h (the same in every direction); vertical: -rho/2 CdA_up |v_z| v_z.
+    """
     v = np.asarray(velocity_mps, dtype=float)
-    area = np.array([params.drag_area_m2, params.drag_area_m2, params.drag_area_up_m2])
-    return -0.5 * np.asarray(density_kgpm3, dtype=float)[..., None] * area * v * np.abs(v)
+    half_rho = 0.5 * np.asarray(density_kgpm3, dtype=float)
+    speed_h = np.hypot(v[:, 0], v[:, 1])
+    out = np.empty_like(v)
+    out[:, :2] = -(half_rho * params.drag_area_m2 * speed_h)[:, None] * v[:, :2]
+    out[:, 2] = -half_rho * params.drag_area_up_m2 * v[:, 2] * np.abs(v[:, 2])
+    return out
 
 
 def hover_power_w(params: VehicleParams, alt_amsl_m: ArrayLike = 0.0) -> NDArray[np.float64]:
@@ -81,8 +88,8 @@ def power_components_w(o: Ops, params: VehicleParams, vx: Any, vy: Any, vz: Any,
     """``electrical_power_w`` on components (arrays (N,) with ``NUMPY_OPS``, floats with ``SCALAR_OPS``)."""
     m = params.mass_kg
     half_rho = 0.5 * rho
-    dx = -half_rho * params.drag_area_m2 * vx * abs(vx)
-    dy = -half_rho * params.drag_area_m2 * vy * abs(vy)
+    k_h = -half_rho * params.drag_area_m2 * o.sqrt(vx * vx + vy * vy)
+    dx, dy = k_h * vx, k_h * vy
     dz = -half_rho * params.drag_area_up_m2 * vz * abs(vz)
     fx, fy, fz = m * ax - dx, m * ay - dy, m * (az + GRAVITY_MPS2) - dz
     thrust = o.sqrt(fx * fx + fy * fy + fz * fz)

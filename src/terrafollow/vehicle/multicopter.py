@@ -12,7 +12,8 @@ Each physics step (``VehicleParams.physics_dt_s``) does what AC_PosControl does 
    error - vel) + drag compensation (the converged velocity integrators), its horizontal part
    limited by the lean angle ANGLE_MAX, then a first-order lag (ATC_INPUT_TC horizontally, the
    thrust time constant vertically) to the realized force.
-5. Rigid-body integration with per-axis quadratic drag at the ISA density of the altitude,
+5. Rigid-body integration with quadratic drag (horizontal |v_h| v_h, vertical |v_z| v_z) at the
+   ISA density of the altitude,
    electrical power (``terrafollow.vehicle.energy``) and energy, and the altitude estimate
    (delayed and low-passed true altitude, see ``VehicleParams``).
 
@@ -22,6 +23,7 @@ Frame: east/north/up metres; up in the DEM datum, taken as AMSL for the air dens
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -103,11 +105,10 @@ class Multicopter:
         self._t = 0.0
         self._t_cmd = 0.0
         self._pending: list[tuple[float, Array]] = []
-        dt = params.physics_dt_s
         self._tan_max = math.tan(math.radians(params.angle_max_deg))
-        n_hist = int(math.ceil(params.sensing_delay_s / dt)) + 2
-        self._hist_alt = [s["pz"]] * n_hist
-        self._hist_head = 0
+        self._hist: deque[tuple[float, Any]] = deque([(0.0, s["pz"])])
+        self._noise: Array | None = None
+        self._noise_t = 0.0
         self._alpha_cache: tuple[float, tuple[float, float, float]] | None = None
 
     # ------------------------------------------------------------------ commands and stepping
@@ -190,7 +191,8 @@ class Multicopter:
         rho = s["rho"]
         kd_h = -0.5 * prm.drag_area_m2 / prm.mass_kg * rho
         kd_z = -0.5 * prm.drag_area_up_m2 / prm.mass_kg * rho
-        gx, gy, gz = kd_h * vx * abs(vx), kd_h * vy * abs(vy), kd_z * vz * abs(vz)
+        kd_h = kd_h * o.sqrt(vx * vx + vy * vy)
+        gx, gy, gz = kd_h * vx, kd_h * vy, kd_z * vz * abs(vz)
         kvh, kvz = prm.psc_velxy_p, prm.psc_velz_p
         ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
         ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
@@ -214,8 +216,7 @@ class Multicopter:
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
         power = power_components_w(o, prm, vx, vy, vz, ax, ay, az, rho)
         self._t += dt
-        self._hist_head = (self._hist_head + 1) % len(self._hist_alt)
-        self._hist_alt[self._hist_head] = pz
+        self._hist.append((self._t, pz))
         s.update(px=px, py=py, pz=pz, vx=vx, vy=vy, vz=vz, ax=ax, ay=ay, az=az, ux=ux, uy=uy, uz=uz,
                  pdx=pdx, pdy=pdy, pdz=pdz, vdx=vdx, vdy=vdy, vdz=vdz, adx=adx, ady=ady, adz=adz,
                  power=power, energy=s["energy"] + power * dt)
@@ -276,14 +277,16 @@ class Multicopter:
         return self._vec("energy")
 
     def _delayed_alt(self) -> Any:
-        """True altitude ``sensing_delay_s`` ago, interpolated in the per-step history."""
-        n_hist = len(self._hist_alt)
-        lag = self.params.sensing_delay_s / self.params.physics_dt_s
-        k = int(math.floor(lag))
-        frac = lag - k
-        newer = self._hist_alt[(self._hist_head - k) % n_hist]
-        older = self._hist_alt[(self._hist_head - k - 1) % n_hist]
-        return newer + frac * (older - newer)
+        """True altitude ``sensing_delay_s`` ago, interpolated in time-stamped history (any step sizes)."""
+        hist = self._hist
+        target = self._t - self.params.sensing_delay_s
+        while len(hist) > 1 and hist[1][0] <= target:
+            hist.popleft()
+        t0, z0 = hist[0]
+        if len(hist) == 1 or t0 >= target:
+            return z0
+        t1, z1 = hist[1]
+        return z0 + (target - t0) / (t1 - t0) * (z1 - z0)
 
     def sense(self, rng: np.random.Generator | None = None) -> Sensed:
         """Sensed state now: GNSS position and the altitude estimate; noise only with ``rng``."""
@@ -294,5 +297,18 @@ class Multicopter:
             if prm.gnss_noise_m > 0:
                 pos[:, :2] += rng.normal(0.0, prm.gnss_noise_m, size=(self._n, 2))
             if prm.baro_noise_m > 0:
-                alt += rng.normal(0.0, prm.baro_noise_m, size=self._n)
+                alt += self._baro_noise(rng)
         return Sensed(time_s=self._t, position_m=pos, alt_m=alt)
+
+    def _baro_noise(self, rng: np.random.Generator) -> Array:
+        """Altitude-estimate error (N,): first-order Gauss-Markov, std ``baro_noise_m``, correlation
+        time ``baro_noise_tc_s`` (the EKF smooths the barometer), advanced to ``time_s``."""
+        prm = self.params
+        if self._noise is None:
+            self._noise = rng.normal(0.0, prm.baro_noise_m, size=self._n)
+        elif self._t > self._noise_t:
+            decay = math.exp(-(self._t - self._noise_t) / prm.baro_noise_tc_s)
+            self._noise = decay * self._noise + rng.normal(0.0, prm.baro_noise_m * math.sqrt(1.0 - decay * decay),
+                                                           size=self._n)
+        self._noise_t = self._t
+        return self._noise.copy()

@@ -14,6 +14,9 @@ from terrafollow.errors import ConfigurationError
 
 GRAVITY_MPS2 = 9.80665
 
+_MAY_BE_ZERO = frozenset({"gnss_noise_m", "baro_noise_m", "sensing_delay_s", "sensing_lag_s", "command_latency_s",
+                          "avionics_power_w", "thrust_time_constant_s", "atc_input_tc_s", "drag_area_up_m2"})
+
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -44,7 +47,8 @@ class VehicleParams:
     Airframe:
 
     - ``mass_kg``; ``drag_area_m2`` (C_d * A, horizontal) and ``drag_area_up_m2`` (vertical):
-      quadratic drag per axis, D = rho/2 * CdA * v|v|. The horizontal figure (0.278 m^2) is fitted
+      quadratic drag, horizontal D = rho/2 CdA |v_h| v_h (direction-independent), vertical
+      D = rho/2 CdA_up |v_z| v_z. The horizontal figure (0.278 m^2) is fitted
       to the SITL lean-limited top speed (9.96 m/s near 150 m AMSL, 11.6 m/s at 3000 m) and
       includes rotor H-force, hence larger than the fuselage alone. The vertical one (0.1 m^2) is
       an assumption (no SITL figure constrains it).
@@ -53,8 +57,10 @@ class VehicleParams:
     ``figure_of_merit`` (hover ideal/actual rotor power), ``induced_power_factor`` (kappa),
     ``tip_speed_mps``, ``motor_efficiency`` (motor + ESC, electrical -> shaft), ``avionics_power_w``.
 
-    Sensors: ``gnss_noise_m`` (1-sigma per horizontal axis, GNSS, 0.3 m), ``baro_noise_m``
-    (1-sigma of the altitude estimate, 0.1 m); noise is drawn only when ``sense`` gets a generator.
+    Sensors: ``gnss_noise_m`` (1-sigma per horizontal axis, GNSS, 0.3 m, white at each read),
+    ``baro_noise_m`` (1-sigma of the altitude-estimate error, 0.1 m) with correlation time
+    ``baro_noise_tc_s`` (1 s: the EKF fuses barometer and accelerometers, so its altitude error
+    wanders slowly rather than jumping at every read); noise only when ``sense`` gets a generator.
     The altitude the controller reads is the true altitude ``sensing_delay_s`` (0.1 s: telemetry
     and EKF output delay) ago, low-passed with time constant ``sensing_lag_s`` (0.3 s: baro/EKF
     smoothing). Both were calibrated against the SITL PD-loop step responses (limit cycle of the
@@ -62,7 +68,8 @@ class VehicleParams:
 
     Simulation: ``physics_dt_s``, the integration step (0.05 s, four per 200 ms command period;
     the shaping laws are continuous-time and the calibrated figures change < 3 % against 0.01 s,
-    see tests). Latency and delay act on this step grid.
+    see tests). Command latency acts on this step grid (a command takes effect at the first step
+    boundary at or after its due time).
     """
 
     wpnav_speed_up_mps: float = 2.5
@@ -91,6 +98,7 @@ class VehicleParams:
     avionics_power_w: float = 15.0
     gnss_noise_m: float = 0.3
     baro_noise_m: float = 0.1
+    baro_noise_tc_s: float = 1.0
     sensing_delay_s: float = 0.1
     sensing_lag_s: float = 0.3
     command_latency_s: float = 0.05
@@ -101,8 +109,7 @@ class VehicleParams:
             value = getattr(self, f.name)
             if not math.isfinite(value):
                 raise ConfigurationError(f"VehicleParams.{f.name} must be finite, got {value!r}")
-            non_negative = f.name in ("gnss_noise_m", "baro_noise_m", "sensing_delay_s", "sensing_lag_s", "command_latency_s", "avionics_power_w",
-                                      "thrust_time_constant_s", "atc_input_tc_s", "drag_area_up_m2")
+            non_negative = f.name in _MAY_BE_ZERO
             if value < 0 or (value == 0 and not non_negative):
                 raise ConfigurationError(f"VehicleParams.{f.name} must be {'>= 0' if non_negative else '> 0'}, "
                                          f"got {value!r}")

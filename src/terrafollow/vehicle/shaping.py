@@ -77,6 +77,8 @@ def limit_accel_corner_xy(o: Ops, vx: Any, vy: Any, ax: Any, ay: Any, accel_max:
     With zero velocity this reduces to a plain length limit (the braking branch with no along part).
     """
     length = o.sqrt(ax * ax + ay * ay)
+    if not o.any_true(length > accel_max):
+        return ax, ay                                     # inside the budget both regimes are identity
     pre = o.where(length > 2.0 * accel_max, 2.0 * accel_max / o.maximum(length, _TINY), 1.0)
     pax, pay = ax * pre, ay * pre
     speed = o.sqrt(vx * vx + vy * vy)
