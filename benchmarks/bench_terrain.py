@@ -16,6 +16,7 @@ Run: ``.venv/bin/python benchmarks/bench_terrain.py`` (about a minute on 2 cores
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import subprocess
@@ -26,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import rasterio
-from rasterio.transform import from_origin
-from rasterio.windows import Window
+from affine import Affine
 from pyproj import Transformer
+from rasterio.windows import Window
 from scipy.interpolate import RegularGridInterpolator
 
 from terrafollow.geodesy import LocalFrame
@@ -39,6 +40,11 @@ N_VECTOR = 200_000
 N_SAMPLE = 5_000
 N_SCALAR = 20_000
 BIG_SIDE = 8000
+
+
+def _north_up(west: float, north: float, xsize: float, ysize: float) -> Affine:
+    """GDAL geotransform of a north-up grid whose top-left corner is (west, north)."""
+    return Affine(xsize, 0.0, west, 0.0, -ysize, north)
 
 
 def best_of(fn, repeats: int = 5) -> float:
@@ -56,7 +62,7 @@ def make_small(path: Path) -> None:
     y, x = np.mgrid[0:1201, 0:1201] / 1200.0
     z = (800 + 600 * np.sin(6 * x) * np.cos(4 * y) + 50 * np.sin(40 * x * y)).astype(np.int16)
     with rasterio.open(path, "w", driver="GTiff", width=1201, height=1201, count=1, dtype="int16",
-                       crs="EPSG:4326", transform=from_origin(-4.0004166667, 38.0004166667, 1 / 1200, 1 / 1200),
+                       crs="EPSG:4326", transform=_north_up(-4.0004166667, 38.0004166667, 1 / 1200, 1 / 1200),
                        nodata=-32768) as dst:
         dst.write(z, 1)
 
@@ -123,7 +129,7 @@ def bench_speed(path: Path) -> None:
 def make_big(path: Path) -> int:
     """Write a BIG_SIDE^2 float32 tiled uncompressed GeoTIFF (UTM) strip by strip; return its size, bytes."""
     profile = dict(driver="GTiff", width=BIG_SIDE, height=BIG_SIDE, count=1, dtype="float32", crs="EPSG:25830",
-                   transform=from_origin(400000.0, 4120000.0, 2.0, 2.0), nodata=-9999.0, tiled=True,
+                   transform=_north_up(400000.0, 4120000.0, 2.0, 2.0), nodata=-9999.0, tiled=True,
                    blockxsize=256, blockysize=256, compress=None)
     cols = np.arange(BIG_SIDE) * 2.0
     with rasterio.open(path, "w", **profile) as dst:
@@ -177,7 +183,7 @@ print(json.dumps({"points": n, "import_kb": import_kb, "base_kb": base_kb, "peak
 def make_tiny(path: Path) -> None:
     """A 64 x 64 GeoTIFF in the big file's CRS, for warming up the libraries before measuring."""
     with rasterio.open(path, "w", driver="GTiff", width=64, height=64, count=1, dtype="float32", crs="EPSG:25830",
-                       transform=from_origin(400000.0, 4120000.0, 2.0, 2.0), nodata=-9999.0) as dst:
+                       transform=_north_up(400000.0, 4120000.0, 2.0, 2.0), nodata=-9999.0) as dst:
         dst.write(np.ones((64, 64), np.float32), 1)
 
 
@@ -191,7 +197,7 @@ def run_child(path: Path, small: Path, cache: int, batches: int, trace: bool) ->
 
 
 def bench_memory() -> None:
-    cache = 32 << 20
+    cache = inspect.signature(Terrain.open).parameters["cache_bytes"].default  # what users get
     with tempfile.TemporaryDirectory(prefix="bench_terrain_") as tmp:
         path = Path(tmp) / "big_8000x8000_float32.tif"
         small = Path(tmp) / "tiny.tif"

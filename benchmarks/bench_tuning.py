@@ -43,6 +43,17 @@ def main() -> None:
     t2, search2 = _timed(lambda: step_search(chunk_size=221, workers=2, progress=False), repeat=1)
     print(f"step search, 2 chunks on 2 local processes (incl. process start-up): {t2:.2f} s; "
           f"same best: {search2.best['kp'] == search.best['kp'] and search2.best['kd'] == search.best['kd']}")
+    cases = tuple(random_routes((BUILTIN_DEM,), 2, seed=1, leg_m=500.0))
+    setup = MissionSetup(cases=cases, replicates=1)
+    grid = Grid.of(kp=[1.0, 1.5], kd=[0.5, 1.9], look_ahead_m=[0.0, 4.0, 8.0, 12.0, 16.0, 20.0])  # 24
+    t4, result = _timed(lambda: mission_sweep(grid, setup, workers=1, progress=False), repeat=1)
+    sim_s = sum(r["flight_time_s"] for r in result.rows) * len(cases)
+    print(f"mission sweep: {len(grid)} configurations x {len(cases)} missions of 1 km in {t4:.1f} s on 1 core "
+          f"({sim_s / t4:.0f} vehicle-seconds of flight simulated per wall second)")
+    t5, result2 = _timed(lambda: mission_sweep(grid, setup, workers=2, progress=False), repeat=1)
+    print(f"mission sweep on 2 local processes (one mission each): {t5:.1f} s; identical rows: "
+          f"{json.dumps(result2.rows) == json.dumps(result.rows)}")
+
     if args.dask:
         from distributed import LocalCluster
 
@@ -50,16 +61,12 @@ def main() -> None:
                           dashboard_address=None) as cluster:
             t3, search3 = _timed(lambda: step_search(chunk_size=221, scheduler=cluster.scheduler_address,
                                                      progress=False), repeat=1)
-        print(f"step search on a local Dask cluster, 2 workers: {t3:.2f} s; identical rows: "
-              f"{json.dumps(search3.result.rows) == json.dumps(search.result.rows)}")
-
-    cases = tuple(random_routes((BUILTIN_DEM,), 2, seed=1, leg_m=500.0))
-    setup = MissionSetup(cases=cases, replicates=1)
-    grid = Grid.of(kp=[1.0, 1.5], kd=[0.5, 1.9], look_ahead_m=[0.0, 4.0, 8.0, 12.0, 16.0, 20.0])  # 24
-    t4, result = _timed(lambda: mission_sweep(grid, setup, workers=1, progress=False), repeat=1)
-    sim_s = sum(r["flight_time_s"] for r in result.rows) * len(cases)
-    print(f"mission sweep: {len(grid)} configurations x {len(cases)} missions of 1 km in {t4:.1f} s on 1 core "
-          f"({sim_s / t4:.0f} s of flight simulated per wall second)")
+            print(f"step search on a local Dask cluster, 2 workers: {t3:.2f} s; identical rows: "
+                  f"{json.dumps(search3.result.rows) == json.dumps(search.result.rows)}")
+            t6, result3 = _timed(lambda: mission_sweep(grid, setup, scheduler=cluster.scheduler_address,
+                                                       progress=False), repeat=1)
+            print(f"mission sweep on the Dask cluster: {t6:.1f} s; identical rows: "
+                  f"{json.dumps(result3.rows) == json.dumps(result.rows)}")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,10 @@ ours in ``comparison.md``.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from terrafollow.analysis.experiments import (
     adjustment_experiment,
@@ -23,6 +26,7 @@ from terrafollow.analysis.figures import save_flight_figures
 from terrafollow.analysis.metrics import flight_metrics, ground_contacts
 from terrafollow.control import ControllerParams
 from terrafollow.mission import load_mission
+from terrafollow.sim.simulator import simulate_batch
 from terrafollow.terrain import Terrain
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -51,6 +55,9 @@ def run_scenario(key: str, out: Path) -> str:
         mission = load_mission(DATA / "missions" / spec["mission"])
         rows = look_ahead_experiment(terrain, mission, sorted(spec["table"]), params)
         adj = adjustment_experiment(terrain, mission, params)
+        # the authors' code divided the derivative by 200 (ms): their Kd 1.9 acted as 0.0019
+        variants = simulate_batch(terrain, mission, replace(params, kd=np.array([1.9, 1.9 / 1000.0])), n=2,
+                                  record=False).summary
     write_rows_csv(rows, out / f"{key}_look_ahead.csv")
     write_rows_csv(adj.rows, out / f"{key}_adjustment.csv")
     save_flight_figures(adj.with_.log, out, 40.0, 5.0, without_log=adj.without.log, prefix=f"{key}_")
@@ -78,7 +85,13 @@ def run_scenario(key: str, out: Path) -> str:
               f"horizontal stop {m.horizontal_stop_time_s:.0f} s.",
               (f"Without adjustment: {len(contacts)} ground contact(s), first at {contacts[0].distance_m:.0f} m along "
                f"the route, up to {max(c.depth_m for c in contacts):.0f} m deep." if contacts
-               else "Without adjustment: no ground contact."), ""]
+               else "Without adjustment: no ground contact."), "",
+              "The paper's eq. 4 against the authors' code (derivative divided by 200 instead of 0.2 s):", "",
+              "| gains | flight time (s) | AGL error std (m) | min AGL (m) | energy (Wh) |", "|---|---:|---:|---:|---:|"]
+    for i, label in enumerate(("Kp 1.5, Kd 1.9 (eq. 4)", "Kp 1.5, Kd 1.9/1000 (authors' code)")):
+        lines.append(f"| {label} | {variants.flight_time_s[i]:.1f} | {variants.agl_error_std_m[i]:.2f} | "
+                     f"{variants.min_agl_m[i]:.1f} | {variants.energy_j[i] / 3600:.1f} |")
+    lines.append("")
     return "\n".join(lines)
 
 

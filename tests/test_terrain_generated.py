@@ -5,18 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rasterio
-from rasterio.transform import from_origin
+from affine import Affine
+from pyproj import Transformer
 
 from terrafollow.cli.main import main
-from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
+from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError, VerticalDatumError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.terrain import Terrain, VerticalDatum
-from pyproj import Transformer
 
 CRS = "EPSG:25830"                      # ETRS89 / UTM 30N, the Spanish national grids' CRS
 X0, Y0, CELL = 450_000.0, 4_110_000.0, 10.0
 TO_GEO = Transformer.from_crs(CRS, "EPSG:4326", always_xy=True)
 SLOPE_E, SLOPE_N = 0.12, -0.07          # plane: 12 % up to the east, 7 % down to the north
+
+
+def _north_up(west: float, north: float, xsize: float, ysize: float) -> Affine:
+    """GDAL geotransform of a north-up grid whose top-left corner is (west, north)."""
+    return Affine(xsize, 0.0, west, 0.0, -ysize, north)
 
 
 def plane(x, y):
@@ -25,7 +30,7 @@ def plane(x, y):
 
 def write_tile(path, row0, col0, rows, cols, values=None, nodata=-9999.0, **extra):
     """A GeoTIFF whose cell (i, j) is global cell (row0 + i, col0 + j) of one 10 m grid; heights = plane."""
-    tr = from_origin(X0 + col0 * CELL, Y0 - row0 * CELL, CELL, CELL)
+    tr = _north_up(X0 + col0 * CELL, Y0 - row0 * CELL, CELL, CELL)
     if values is None:
         jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
         x, y = tr.c + (jj + 0.5) * CELL, tr.f - (ii + 0.5) * CELL
@@ -191,7 +196,7 @@ def test_mosaic_of_tiles_in_different_crs(tmp_path):
     lat0, lon0 = to_latlon(X0 + 300.0, Y0 - 300.0)
     geo = tmp_path / "geo.tif"
     with rasterio.open(geo, "w", driver="GTiff", width=40, height=40, count=1, dtype="int16", crs="EPSG:4326",
-                       transform=from_origin(float(lon0) + 0.05, float(lat0) + 0.01, 0.001, 0.001)) as dst:
+                       transform=_north_up(float(lon0) + 0.05, float(lat0) + 0.01, 0.001, 0.001)) as dst:
         dst.write(np.full((40, 40), 200, np.int16), 1)
     with Terrain.open([utm, geo]) as t:
         h = t.heights_m([lat0, lat0 - 0.005], [lon0, lon0 + 0.07])
@@ -237,3 +242,29 @@ def test_cli_dem_info_builtin_and_errors(tmp_path, capsys):
     assert main(["dem", "info", str(asc), "--dem-crs", "EPSG:25830"]) == 0
     out = capsys.readouterr().out
     assert "stated by --dem-crs" in out and "11.1111 % of cells" in out and "unknown" in out
+
+
+@pytest.mark.parametrize("crs, datum", [("EPSG:25830+5782", VerticalDatum.ORTHOMETRIC),   # ETRS89 UTM30 + Alicante
+                                        ("EPSG:4326+5773", VerticalDatum.EGM96),
+                                        ("EPSG:32611+3855", VerticalDatum.EGM2008),
+                                        ("EPSG:4979", VerticalDatum.WGS84_ELLIPSOID),
+                                        ("EPSG:25830", None)])
+def test_vertical_datum_is_read_from_the_crs(crs, datum):
+    from pyproj import CRS as ProjCRS
+
+    from terrafollow.terrain.datum import datum_from_crs
+
+    assert datum_from_crs(ProjCRS.from_user_input(crs)) is datum
+
+
+def test_geotiff_with_a_compound_crs_states_its_datum(tmp_path):
+    path = tmp_path / "compound.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=20, height=20, count=1, dtype="float32",
+                       crs=rasterio.crs.CRS.from_user_input("EPSG:25830+5782"),
+                       transform=_north_up(X0, Y0, CELL, CELL)) as dst:
+        dst.write(np.full((20, 20), 650.0, np.float32), 1)
+    with Terrain.open(path) as t:
+        assert t.vertical_datum is VerticalDatum.ORTHOMETRIC
+        assert t.info()[0].crs.startswith("EPSG:25830")
+    with pytest.raises(VerticalDatumError, match="egm96"):
+        Terrain.open(path, vertical_datum="egm96")

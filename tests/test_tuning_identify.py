@@ -3,19 +3,21 @@ noise, logged as the project's CSV and as a MAVLink .tlog, is fitted back to tho
 
 from __future__ import annotations
 
+import json
 import struct
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from terrafollow.cli.main import main
 from terrafollow.control.pd import VerticalPD
 from terrafollow.errors import TerrafollowError
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
 from terrafollow.tuning.identify import identify, read_step_log, replay
 from terrafollow.vehicle import Multicopter, VehicleParams
 
-TRUE = replace(VehicleParams(), wpnav_accel_z_mps2=2.0, psc_jerk_z_mps3=8.0, sensing_delay_s=0.5, baro_noise_m=0.1)
+TRUE = replace(VehicleParams(), wpnav_accel_z_mps2=2.0, sensing_delay_s=0.4, baro_noise_m=0.1)
 PERIOD_S = 0.2
 
 
@@ -67,9 +69,9 @@ def flight():
 
 
 def _check(fit):
-    assert fit.fitted["wpnav_accel_z_mps2"] == pytest.approx(2.0, rel=0.15)
-    assert fit.fitted["sensing_delay_s"] == pytest.approx(0.5, abs=0.08)
-    assert fit.fitted["psc_jerk_z_mps3"] == pytest.approx(8.0, rel=0.35)
+    # 10 % on the acceleration limit, one physics step (50 ms) on the delay
+    assert fit.fitted["wpnav_accel_z_mps2"] == pytest.approx(TRUE.wpnav_accel_z_mps2, rel=0.10)
+    assert fit.fitted["sensing_delay_s"] == pytest.approx(TRUE.sensing_delay_s, abs=TRUE.physics_dt_s)
     assert fit.rms_residual_m < 2 * TRUE.baro_noise_m  # what is left is the sensor noise
 
 
@@ -83,6 +85,27 @@ def test_identify_recovers_known_parameters_from_a_flight_log_csv(tmp_path, flig
     default_rms = np.sqrt(np.mean(np.square((sensed - replay(read_step_log(path), VehicleParams()))
                                             - np.mean(sensed - replay(read_step_log(path), VehicleParams())))))
     assert default_rms > 3 * fit.rms_residual_m
+
+
+def _vehicle_json(tmp_path):
+    """The starting model of a user who knows the sensing delay and wants the acceleration limit."""
+    path = tmp_path / "start.json"
+    path.write_text(json.dumps({"sensing_delay_s": TRUE.sensing_delay_s}))
+    return path
+
+
+def test_cli_identify_writes_a_vehicle_model_the_other_commands_use(tmp_path, flight, capsys):
+    t, sensed, true, cmd, _ = flight
+    _write_csv(tmp_path / "step.csv", t, sensed, true, cmd)
+    out = tmp_path / "vehicle.json"
+    assert main(["tune", "identify", str(tmp_path / "step.csv"), "--fit", "wpnav_accel_z_mps2",
+                 "--vehicle", str(_vehicle_json(tmp_path)), "--out", str(out)]) == 0
+    assert "wpnav_accel_z_mps2" in capsys.readouterr().out
+    fitted = json.loads(out.read_text())
+    assert fitted["wpnav_accel_z_mps2"] == pytest.approx(TRUE.wpnav_accel_z_mps2, rel=0.10)
+    assert fitted["sensing_delay_s"] == TRUE.sensing_delay_s  # taken from --vehicle, not fitted
+    assert main(["tune", "step", "--vehicle", str(out)]) == 0
+    assert main(["tune", "identify", str(tmp_path / "missing.csv")]) == 2
 
 
 def test_identify_reads_a_mavlink_tlog(tmp_path, flight):

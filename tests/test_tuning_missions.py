@@ -20,7 +20,7 @@ from terrafollow.tuning.missions import (
     random_routes,
     standard_split,
 )
-from terrafollow.tuning.sweep import Checkpoint, Grid
+from terrafollow.tuning.sweep import Grid
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_auto_tune_resumes_from_its_checkpoint_without_new_evaluations(tmp_path,
     first = auto_tune(setup, bounds=bounds, maxiter=1, popsize=2, seed=3, workers=1, checkpoint=ckpt, progress=False)
     for name, (lo, hi) in bounds.items():
         assert lo <= first.best[name] <= hi
-    assert first.evaluations >= 6 and len(Checkpoint(ckpt).load()) == first.evaluations
+    assert first.evaluations >= 6 and len(ckpt.read_text().splitlines()) == first.evaluations + 1  # + header
     size = ckpt.stat().st_size
     again = auto_tune(setup, bounds=bounds, maxiter=1, popsize=2, seed=3, workers=1, checkpoint=ckpt, progress=False)
     assert again.best == first.best and again.train_score == first.train_score

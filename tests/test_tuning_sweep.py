@@ -8,16 +8,11 @@ import json
 import numpy as np
 import pytest
 
+import terrafollow.sim.step
+
 from terrafollow.errors import ConfigurationError, TerrafollowError
-from terrafollow.tuning.sweep import Checkpoint, Grid, config_key, float_range, run_sweep
-from terrafollow.tuning.step import evaluate_step_chunk
-
-
-def _crashing(chunk, *, crash_at_kp):
-    """The real step evaluator, dying (like a killed job) on the chunk holding kp == crash_at_kp."""
-    if any(c["kp"] == crash_at_kp for c in chunk):
-        raise RuntimeError("simulated crash")
-    return evaluate_step_chunk(chunk)
+from terrafollow.tuning.sweep import Checkpoint, Grid, config_key, fingerprint, float_range, run_sweep
+from terrafollow.tuning.step import StepSetup, evaluate_step_chunk
 
 
 def _exact(rows):
@@ -44,16 +39,24 @@ def test_grid_rejects_bad_axes():
         float_range(1.0, 0.0, 0.1)
 
 
-def test_resume_after_crash_gives_the_same_table_with_fewer_evaluations(tmp_path):
+def test_resume_after_crash_gives_the_same_table_with_fewer_evaluations(tmp_path, monkeypatch):
     configs = Grid.of(kp=float_range(0.0, 2.0, 0.25), kd=float_range(0.0, 2.0, 0.5)).configs()  # 45
     reference = run_sweep(evaluate_step_chunk, configs, chunk_size=5, workers=1, progress=False)
     assert reference.evaluated == 45 and reference.resumed == 0
 
     ckpt = tmp_path / "sweep.jsonl"
+    real = terrafollow.sim.step.step_metrics
+
+    def dying(response, **kw):  # the job is killed while simulating the chunk holding kp = 1.5
+        if np.any(response.kp == 1.5):
+            raise RuntimeError("simulated crash")
+        return real(response, **kw)
+
+    monkeypatch.setattr(terrafollow.sim.step, "step_metrics", dying)
     with pytest.raises(RuntimeError, match="simulated crash"):
-        run_sweep(functools.partial(_crashing, crash_at_kp=1.5), configs, chunk_size=5, workers=1,
-                  checkpoint=ckpt, progress=False)
-    saved = Checkpoint(ckpt).load()
+        run_sweep(evaluate_step_chunk, configs, chunk_size=5, workers=1, checkpoint=ckpt, progress=False)
+    monkeypatch.setattr(terrafollow.sim.step, "step_metrics", real)
+    saved = Checkpoint(ckpt, fingerprint(evaluate_step_chunk)).load()
     assert 0 < len(saved) < 45
     # a crash in the middle of a write leaves a torn last line; it must not block the resume
     with ckpt.open("a") as fh:
@@ -64,6 +67,15 @@ def test_resume_after_crash_gives_the_same_table_with_fewer_evaluations(tmp_path
     assert _exact(resumed.rows) == _exact(reference.rows)
     assert run_sweep(evaluate_step_chunk, configs, chunk_size=5, workers=1, checkpoint=ckpt,
                      progress=False).evaluated == 0
+
+
+def test_checkpoint_of_another_sweep_is_refused(tmp_path):
+    ckpt = tmp_path / "s.jsonl"
+    configs = [{"kp": 1.0, "kd": 0.5}]
+    run_sweep(evaluate_step_chunk, configs, workers=1, checkpoint=ckpt, progress=False)
+    other = functools.partial(evaluate_step_chunk, setup=StepSetup(end_m=30.0))
+    with pytest.raises(ConfigurationError, match="different sweep"):
+        run_sweep(other, configs, workers=1, checkpoint=ckpt, progress=False)
 
 
 def test_corrupt_checkpoint_names_file_and_line(tmp_path):
@@ -79,7 +91,7 @@ def test_local_processes_match_serial_exactly(tmp_path):
     pooled = run_sweep(evaluate_step_chunk, configs, chunk_size=4, workers=2, progress=False,
                        checkpoint=tmp_path / "p.jsonl")
     assert _exact(pooled.rows) == _exact(serial.rows)
-    assert len(Checkpoint(tmp_path / "p.jsonl").load()) == 20
+    assert len(Checkpoint(tmp_path / "p.jsonl", fingerprint(evaluate_step_chunk)).load()) == 20
 
 
 @pytest.mark.slow

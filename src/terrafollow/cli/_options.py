@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
 from terrafollow.mission import AltitudeFrame, Mission, load_mission
+from terrafollow.terrain import Terrain
 from terrafollow.vehicle import VehicleParams
 
 DEFAULT_AGL_M = 40.0
@@ -80,3 +81,37 @@ def controller_params(args: argparse.Namespace, agl_m: float) -> ControllerParam
 def vehicle_params(args: argparse.Namespace) -> VehicleParams:
     return replace(VehicleParams(), angle_max_deg=args.angle_max, wpnav_accel_z_mps2=args.accel_z,
                    gnss_noise_m=args.gnss_noise, baro_noise_m=args.baro_noise)
+
+
+def add_flight_arguments(parser: argparse.ArgumentParser) -> None:
+    """DEM, mission, controller and vehicle options: everything a simulated flight needs."""
+    from terrafollow.cli.common import add_dem_arguments
+
+    add_dem_arguments(parser)
+    add_mission_arguments(parser)
+    add_controller_arguments(parser)
+    add_vehicle_arguments(parser)
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    """What :func:`add_flight_arguments` describes, resolved: mission, wanted AGL (m), parameters."""
+
+    mission: Mission
+    agl_m: float
+    params: ControllerParams
+    vehicle: VehicleParams
+
+
+def open_flight(args: argparse.Namespace) -> tuple[Terrain, FlightSetup]:
+    """Open the terrain (a context manager: close it) and resolve the rest of the flight options."""
+    from terrafollow.cli.common import open_dem, uses_builtin_dem
+
+    terrain = open_dem(args)
+    try:
+        mission = mission_from_args(args, uses_builtin_dem(args))
+        agl = target_agl_m(args, mission)
+        return terrain, FlightSetup(mission, agl, controller_params(args, agl), vehicle_params(args))
+    except BaseException:
+        terrain.close()
+        raise

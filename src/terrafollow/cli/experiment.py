@@ -23,16 +23,7 @@ from terrafollow.analysis.experiments import (
 )
 from terrafollow.analysis.figures import comparison_figure
 from terrafollow.analysis.metrics import ground_contacts
-from terrafollow.cli._options import (
-    add_controller_arguments,
-    add_mission_arguments,
-    add_vehicle_arguments,
-    controller_params,
-    mission_from_args,
-    target_agl_m,
-    vehicle_params,
-)
-from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
+from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
 
 
@@ -56,10 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     for name, helptext in (("look-ahead", "Tables 1/3: error for each look-ahead distance"),
                            ("adjustment", "Tables 2/4: distance, time, energy with and without adjustment")):
         q = kinds.add_parser(name, help=helptext)
-        add_dem_arguments(q)
-        add_mission_arguments(q)
-        add_controller_arguments(q)
-        add_vehicle_arguments(q)
+        add_flight_arguments(q)
         q.add_argument("--out", type=Path, default=Path(f"out/experiment-{name}"), help="output folder (%(default)s)")
         if name == "look-ahead":
             q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
@@ -68,11 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    with open_dem(args) as terrain:
-        mission = mission_from_args(args, uses_builtin_dem(args))
-        agl = target_agl_m(args, mission)
-        params = controller_params(args, agl)
-        vehicle = vehicle_params(args)
+    terrain, setup = open_flight(args)
+    mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
+    with terrain:
         progress = sys.stderr.isatty()
         args.out.mkdir(parents=True, exist_ok=True)
         print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m")

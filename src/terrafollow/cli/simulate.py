@@ -18,26 +18,14 @@ from pathlib import Path
 from terrafollow.analysis.figures import save_flight_figures
 from terrafollow.analysis.metrics import flight_metrics, ground_contacts
 from terrafollow.analysis.summary import format_comparison, format_metrics
-from terrafollow.cli._options import (
-    add_controller_arguments,
-    add_mission_arguments,
-    add_vehicle_arguments,
-    controller_params,
-    mission_from_args,
-    target_agl_m,
-    vehicle_params,
-)
-from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
+from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.sim.simulator import simulate
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="fly a mission over a DEM in simulation (log, metrics, figures)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dem_arguments(p)
-    add_mission_arguments(p)
-    add_controller_arguments(p)
-    add_vehicle_arguments(p)
+    add_flight_arguments(p)
     p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output folder (%(default)s)")
     p.add_argument("--compare", action="store_true", help="also fly without adjustment (altitude held from take-off)")
     p.add_argument("--ceiling", type=float, default=120.0, metavar="M", help="legal ceiling, m AGL (%(default)s)")
@@ -47,11 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    with open_dem(args) as terrain:
-        mission = mission_from_args(args, uses_builtin_dem(args))
-        agl = target_agl_m(args, mission)
-        params = controller_params(args, agl)
-        vehicle = vehicle_params(args)
+    terrain, setup = open_flight(args)
+    mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
+    with terrain:
         progress = sys.stderr.isatty()
         result = simulate(terrain, mission, params, vehicle, max_time_s=args.max_time, seed=args.seed, progress=progress)
         without = (simulate(terrain, mission, params, vehicle, adjust=False, max_time_s=args.max_time,

@@ -5,7 +5,7 @@
   tune lookahead     look-ahead sweep on missions (RMS/std of AGL error, flight time)
   tune search        joint grid over Kp, Kd and look-ahead on missions
   tune auto          differential evolution on training missions, judged on held-out missions
-  tune identify LOG  fit the vehicle model (WPNAV_ACCEL_Z, PSC_JERK_Z, sensing delay) to a logged step
+  tune identify LOG  fit the vehicle model (WPNAV_ACCEL_Z, sensing delay, ...) to a logged step
 
 Sweeps run on all local cores by default (``--workers``), or on a Dask cluster (``--scheduler
 tcp://host:8786``) with identical results; ``--checkpoint FILE.jsonl`` saves rows as they finish,
@@ -21,6 +21,7 @@ from pathlib import Path
 
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError, TerrafollowError
+from terrafollow.tuning.identify import BOUNDS, IDENTIFIED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,8 +71,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "Jacksboro, hold out its real missions (default: Jacksboro routes only)")
     s.add_argument("--per-dem", type=int, default=2, help="generated routes per DEM (%(default)s)")
     s.add_argument("--leg", type=float, default=500.0, metavar="M", help="leg length of generated routes (%(default)s)")
-    s.add_argument("--maxiter", type=int, default=10, help="generations of differential evolution (%(default)s)")
-    s.add_argument("--popsize", type=int, default=8, help="population = POPSIZE x 3 candidates (%(default)s)")
+    s.add_argument("--maxiter", type=int, default=8, help="generations of differential evolution (%(default)s)")
+    s.add_argument("--popsize", type=int, default=6, help="population = POPSIZE x 3 candidates (%(default)s)")
     s.add_argument("--replicates", type=int, default=4, help="noise replicates per configuration (%(default)s)")
     s.add_argument("--seed", type=int, default=0, help="optimiser and route seed (%(default)s)")
     s.add_argument("--vehicle", type=Path, help="vehicle model JSON (from `tune identify --out`)")
@@ -81,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     s = tsub.add_parser("identify", help="fit the vehicle model's vertical response to a logged step")
     s.add_argument("log", type=Path, help="terrafollow flight-log .csv or MAVLink .tlog of an altitude step")
+    s.add_argument("--fit", nargs="+", metavar="PARAM", choices=sorted(BOUNDS), default=list(IDENTIFIED),
+                   help=f"VehicleParams fields to fit (default {' '.join(IDENTIFIED)}; choices {', '.join(sorted(BOUNDS))})")
+    s.add_argument("--vehicle", type=Path, help="starting vehicle model JSON (the parameters not fitted come from it)")
     s.add_argument("--out", type=Path, help="write the identified vehicle model as JSON (for --vehicle)")
     s.set_defaults(func=run_identify)
 
@@ -264,7 +268,7 @@ def run_identify(args: argparse.Namespace) -> int:
     from terrafollow.tuning.identify import identify, read_step_log
 
     log = read_step_log(args.log)
-    result = identify(log)
+    result = identify(log, base=load_vehicle(args.vehicle), names=tuple(dict.fromkeys(args.fit)))
     print(f"{result.source}: {result.samples} altitude samples, RMS residual {result.rms_residual_m:.3f} m")
     for name, value in result.fitted.items():
         print(f"  {name} = {value:.3f}")

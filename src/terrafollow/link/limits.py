@@ -15,14 +15,16 @@ class CommandLimits:
     min_clearance_m: below this height above the DEM ground no descent is ever commanded and the
         vertical command is at least ``clearance_climb_mps`` up.
     ceiling_agl_m: legal ceiling above the DEM ground (120 m in EU/US rules): no climb above it.
-    max_climb_mps, max_descent_mps: vertical speed bounds (both > 0).
+    max_climb_mps, max_descent_mps: vertical speed bounds (both > 0); default the paper's 5 m/s.
+        ArduCopter's GUIDED does not clamp velocity setpoints to WPNAV_SPEED_UP/DN (they only
+        raise its acceleration limits above them), so these bounds are the ones that hold.
     max_horizontal_mps: horizontal speed bound (> 0), what the vehicle can actually reach.
     """
 
     min_clearance_m: float = 10.0
     ceiling_agl_m: float = 120.0
-    max_climb_mps: float = 2.5
-    max_descent_mps: float = 1.5
+    max_climb_mps: float = 5.0
+    max_descent_mps: float = 5.0
     max_horizontal_mps: float = 10.0
     clearance_climb_mps: float = 1.0
 

@@ -13,14 +13,19 @@ in-memory GeoTIFF in EPSG:4326 so it goes through the same rasterio code path as
 from __future__ import annotations
 
 import numpy as np
+from affine import Affine
 from matplotlib import cbook
 from rasterio.io import MemoryFile
-from rasterio.transform import from_origin
 
 from terrafollow.terrain.datum import VerticalDatum
 from terrafollow.terrain.terrain import Terrain
 
 BUILTIN_NAME = "builtin:jacksboro_fault_dem.npz"
+
+
+def _north_up(west: float, north: float, xsize: float, ysize: float) -> Affine:
+    """GDAL geotransform of a north-up grid whose top-left corner is (west, north)."""
+    return Affine(xsize, 0.0, west, 0.0, -ysize, north)
 
 
 def builtin_terrain(cache_bytes: int = 64 << 20, smoothing_m: float = 0.0) -> Terrain:
@@ -33,7 +38,7 @@ def builtin_terrain(cache_bytes: int = 64 << 20, smoothing_m: float = 0.0) -> Te
         north = float(max(dem["ymin"], dem["ymax"]))
     memfile = MemoryFile()
     with memfile.open(driver="GTiff", width=z.shape[1], height=z.shape[0], count=1, dtype="int16",
-                      crs="EPSG:4326", transform=from_origin(west, north, dx, dy)) as dst:
+                      crs="EPSG:4326", transform=_north_up(west, north, dx, dy)) as dst:
         dst.write(z, 1)
         dst.update_tags(AREA_OR_POINT="Area", SOURCE=str(path))
     dataset = memfile.open()

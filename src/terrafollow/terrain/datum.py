@@ -52,7 +52,8 @@ def datum_from_crs(crs: CRS | None) -> VerticalDatum | None:
             if "egm2008" in name or "egm08" in name:
                 return VerticalDatum.EGM2008
             return VerticalDatum.ORTHOMETRIC
-        if part.is_geographic and len(part.axis_info) == 3 and "WGS 84" in (part.datum.name if part.datum else ""):
+        datum_name = part.datum.name if part.datum else ""
+        if part.is_geographic and len(part.axis_info) == 3 and ("WGS 84" in datum_name or "World Geodetic System 1984" in datum_name):
             return VerticalDatum.WGS84_ELLIPSOID
     return None
 

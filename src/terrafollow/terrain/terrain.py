@@ -104,7 +104,7 @@ class Terrain:
 
     @classmethod
     def open(cls, paths: str | Path | Iterable[str | Path], crs: CRS | str | None = None,
-             vertical_datum: VerticalDatum | str | None = None, cache_bytes: int = 64 << 20,
+             vertical_datum: VerticalDatum | str | None = None, cache_bytes: int = 32 << 20,
              smoothing_m: float = 0.0) -> "Terrain":
         """Open DEM files (any GDAL raster) as one terrain.
 

@@ -121,8 +121,9 @@ class Tile:
             side = _TARGET_BLOCK_CELLS
             while side > 64 and (side + 1) ** 2 * cell_bytes > cache.max_bytes // 8:
                 side //= 2
-            self.block_rows = min(self.height - 1, max(bh, side // bh * bh) if bh < side else bh)
-            self.block_cols = min(self.width - 1, max(bw, side // bw * bw) if bw < side else side)
+            # whole multiples of the file's own blocks where they are smaller, else capped at ``side``
+            self.block_rows = min(self.height - 1, side // bh * bh if bh < side else side)
+            self.block_cols = min(self.width - 1, side // bw * bw if bw < side else side)
         self.n_block_cols = -(-(self.width - 1) // self.block_cols)
         self.n_block_rows = -(-(self.height - 1) // self.block_rows)
         # Truncated files usually open fine and fail on reading: read the first and last blocks now.
@@ -243,21 +244,23 @@ class Tile:
 
 
 def open_dataset(path: str | Path) -> Any:
-    """rasterio dataset for ``path``; DEMOpenError naming the file if GDAL cannot read it."""
+    """rasterio dataset for ``path`` (a file, or a GDAL ``/vsi...`` path or URL); DEMOpenError naming it if GDAL cannot read it."""
+    text = str(path)
+    virtual = text.startswith("/vsi") or "://" in text     # GDAL virtual file systems and URLs (COGs)
     p = Path(path)
-    if not p.exists():
+    if not virtual and not p.exists():
         raise DEMOpenError(f"{p}: no such file")
-    if p.is_dir():
+    if not virtual and p.is_dir():
         raise DEMOpenError(f"{p}: is a directory, not a raster file")
     try:
-        return rasterio.open(p)
+        return rasterio.open(text if virtual else p)
     except rasterio.errors.RasterioError as exc:
         hint = ""
-        if p.suffix.lower() == ".hgt":
+        if not virtual and p.suffix.lower() == ".hgt":
             size = p.stat().st_size
             hint = (f"; an SRTM .hgt tile is 1201x1201 or 3601x3601 big-endian int16 "
                     f"({_HGT_SIZES[0]} or {_HGT_SIZES[1]} bytes), this file has {size} bytes")
-        raise DEMOpenError(f"{p}: not a raster GDAL can read (corrupt, truncated or unsupported format): {exc}{hint}") from None
+        raise DEMOpenError(f"{text}: not a raster GDAL can read (corrupt, truncated or unsupported format): {exc}{hint}") from None
 
 
 _HGT_SIZES = (1201 * 1201 * 2, 3601 * 3601 * 2)

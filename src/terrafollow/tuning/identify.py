@@ -1,12 +1,13 @@
 """Vehicle-model identification from a logged altitude step: fit the vertical response of the user's drone.
 
 The vertical channel of ``terrafollow.vehicle.Multicopter`` is shaped by the acceleration limit
-(``wpnav_accel_z_mps2``, ArduCopter WPNAV_ACCEL_Z), the jerk limit (``psc_jerk_z_mps3``, PSC_JERK_Z:
-how quickly the climb starts, the response lag) and the age of the altitude the controller reads
-(``sensing_delay_s``). Given a log of the commanded climb rate and the altitude the controller
-read, the logged commands are replayed open-loop through the model (the log, not the model, closes
-the loop) and those three parameters are fitted by bounded least squares on the altitude residual,
-with a constant altitude offset (datum, home height) eliminated in closed form.
+(``wpnav_accel_z_mps2``, ArduCopter WPNAV_ACCEL_Z), the jerk limit (``psc_jerk_z_mps3``, PSC_JERK_Z),
+the thrust lag and the age and smoothing of the altitude the controller reads (``sensing_delay_s``,
+``sensing_lag_s``). Given a log of the commanded climb rate and the altitude the controller read,
+the logged commands are replayed open-loop through the model (the log, not the model, closes the
+loop) and the chosen parameters (default: acceleration limit and sensing delay) are fitted by
+bounded least squares on the altitude residual, with a constant altitude offset (datum, home
+height) eliminated in closed form.
 
 Logs read:
 
@@ -31,9 +32,14 @@ from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError, TerrafollowError
 
-IDENTIFIED: tuple[str, ...] = ("wpnav_accel_z_mps2", "psc_jerk_z_mps3", "sensing_delay_s")
-BOUNDS: dict[str, tuple[float, float]] = {"wpnav_accel_z_mps2": (0.2, 8.0), "psc_jerk_z_mps3": (0.5, 50.0),
-                                          "sensing_delay_s": (0.0, 1.5)}
+BOUNDS: dict[str, tuple[float, float]] = {"wpnav_accel_z_mps2": (0.2, 8.0), "sensing_delay_s": (0.0, 1.5),
+                                          "psc_jerk_z_mps3": (0.5, 50.0), "sensing_lag_s": (0.0, 1.5),
+                                          "thrust_time_constant_s": (0.0, 0.5)}
+"""Parameters that can be fitted and their search bounds (SI)."""
+IDENTIFIED: tuple[str, ...] = ("wpnav_accel_z_mps2", "sensing_delay_s")
+"""Fitted by default: what a step log determines well. The jerk limit, the sensing low-pass and the
+thrust lag all delay the onset much as the sensing delay does, so a step alone cannot tell them apart
+(fit them one at a time, with the others taken from the autopilot's parameters)."""
 _VZ_IGNORE = 1 << 5  # POSITION_TARGET_TYPEMASK_VZ_IGNORE
 
 
@@ -157,38 +163,43 @@ class Identification:
     source: str
 
 
-def identify(log: StepLog, base=None) -> Identification:
-    """Least-squares fit of ``IDENTIFIED`` starting from ``base`` (VehicleParams, default the defaults).
+def identify(log: StepLog, base=None, names: tuple[str, ...] = IDENTIFIED) -> Identification:
+    """Least-squares fit of ``names`` (keys of ``BOUNDS``) on top of ``base`` (VehicleParams, default the defaults).
 
-    The fit is global then local (the residual has narrow valleys and local minima where a longer
-    delay trades against a higher acceleration limit): seeded differential evolution over the
-    bounds (log space for the limits), polished by bounded least squares. About 300 replays.
+    The fit is global then local (the residual has narrow valleys where a longer delay trades against
+    a higher acceleration limit): seeded differential evolution over the bounds (log space for the
+    limits), polished by bounded least squares. Each evaluation is one replay of the log.
     """
     from scipy.optimize import differential_evolution, least_squares
 
     from terrafollow.vehicle.params import VehicleParams
 
     base = base if base is not None else VehicleParams()
+    unknown = [n for n in names if n not in BOUNDS]
+    if unknown or not names:
+        raise ConfigurationError(f"cannot identify {unknown or 'nothing'}: choose among {sorted(BOUNDS)}")
     keep = log.alt_t_s >= log.cmd_t_s[0]
     y = log.alt_m[keep]
-    lo = np.array([BOUNDS[n][0] for n in IDENTIFIED])
-    hi = np.array([BOUNDS[n][1] for n in IDENTIFIED])
+    logscale = np.array([BOUNDS[n][0] > 0 for n in names])
+    lo = np.array([BOUNDS[n][0] for n in names])
+    hi = np.array([BOUNDS[n][1] for n in names])
+    zlo = np.where(logscale, np.log(np.where(logscale, lo, 1.0)), lo)
+    zhi = np.where(logscale, np.log(hi), hi)
 
-    def vehicle_at(accel: float, jerk: float, delay: float = 0.0):
-        return replace(base, wpnav_accel_z_mps2=float(accel), psc_jerk_z_mps3=float(jerk), sensing_delay_s=float(delay))
+    def values(z: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.where(logscale, np.exp(z), z)
 
-    def centred(r: NDArray[np.float64]) -> NDArray[np.float64]:
-        return r - r.mean()
+    def vehicle_at(x: NDArray[np.float64]):
+        return replace(base, **{n: float(v) for n, v in zip(names, x)})
 
     def residual(z: NDArray[np.float64]) -> NDArray[np.float64]:
-        return centred(y - replay(log, vehicle_at(np.exp(z[0]), np.exp(z[1]), z[2]))[keep])
+        r = y - replay(log, vehicle_at(values(z)))[keep]
+        return r - r.mean()  # a constant offset (datum, home height) is not the vehicle's
 
-    zlo = np.array([np.log(lo[0]), np.log(lo[1]), lo[2]])
-    zhi = np.array([np.log(hi[0]), np.log(hi[1]), hi[2]])
-    coarse = differential_evolution(lambda z: float(np.sum(residual(z) ** 2)), list(zip(zlo, zhi)), popsize=5,
+    coarse = differential_evolution(lambda z: float(np.sum(residual(z) ** 2)), list(zip(zlo, zhi)), popsize=6,
                                     maxiter=15, tol=1e-3, rng=0, polish=False)
     res = least_squares(residual, np.clip(coarse.x, zlo, zhi), bounds=(zlo, zhi), diff_step=1e-3)
-    x = np.array([np.exp(res.x[0]), np.exp(res.x[1]), res.x[2]])
+    x = values(res.x)
     r = residual(res.x)
-    return Identification(vehicle=vehicle_at(*x), fitted={n: float(v) for n, v in zip(IDENTIFIED, x)},
+    return Identification(vehicle=vehicle_at(x), fitted={n: float(v) for n, v in zip(names, x)},
                           rms_residual_m=float(math.sqrt(np.mean(r * r))), samples=int(keep.sum()), source=log.source)

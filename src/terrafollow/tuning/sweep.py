@@ -13,6 +13,8 @@ as the chunk completes. Results are therefore bit-identical across backends and 
 from __future__ import annotations
 
 import csv
+import functools
+import hashlib
 import itertools
 import json
 import math
@@ -101,13 +103,16 @@ def chunked(configs: Sequence[Config], chunk_size: int) -> list[list[Config]]:
 class Checkpoint:
     """Append-only JSONL file of finished rows: one line ``{"key": ..., "row": {...}}`` per configuration.
 
-    A chunk's lines are written in one ``write`` and flushed to disk before the sweep moves on, so
-    a crash loses at most the chunks in flight. A torn last line (no newline: the process died
-    mid-write) is ignored on load and cut off before the next append.
+    The first line names the sweep (``{"sweep": fingerprint}``: the evaluator and everything it
+    holds fixed, e.g. missions and vehicle), so a checkpoint of another sweep is refused instead of
+    silently reused. A chunk's lines are written in one ``write`` and flushed to disk before the
+    sweep moves on, so a crash loses at most the chunks in flight. A torn last line (no newline:
+    the process died mid-write) is ignored on load and cut off before the next append.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, fingerprint: str = "") -> None:
         self.path = Path(path)
+        self.fingerprint = hashlib.sha256(fingerprint.encode()).hexdigest()[:16]
 
     def _complete_bytes(self) -> bytes:
         data = self.path.read_bytes() if self.path.exists() else b""
@@ -121,6 +126,12 @@ class Checkpoint:
                 continue
             try:
                 record = json.loads(line)
+                if lineno == 1 and "sweep" in record:
+                    if record["sweep"] != self.fingerprint:
+                        raise ConfigurationError(
+                            f"{self.path}: checkpoint of a different sweep (other evaluator, missions, vehicle or "
+                            f"settings); use another checkpoint file or delete this one")
+                    continue
                 done[str(record["key"])] = {str(k): v for k, v in record["row"].items()}
             except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
                 raise TerrafollowError(f"{self.path}: line {lineno}: not a sweep checkpoint record") from None
@@ -128,15 +139,23 @@ class Checkpoint:
 
     def append(self, configs: Sequence[Config], rows: Sequence[Row]) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists():
-            keep = len(self._complete_bytes())
-            if keep != self.path.stat().st_size:
-                os.truncate(self.path, keep)
-        text = "".join(json.dumps({"key": config_key(c), "row": r}) + "\n" for c, r in zip(configs, rows))
+        keep = len(self._complete_bytes())
+        if self.path.exists() and keep != self.path.stat().st_size:
+            os.truncate(self.path, keep)
+        text = "" if keep else json.dumps({"sweep": self.fingerprint}) + "\n"
+        text += "".join(json.dumps({"key": config_key(c), "row": r}) + "\n" for c, r in zip(configs, rows))
         with self.path.open("a") as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+
+
+def fingerprint(evaluate: Evaluator) -> str:
+    """Text naming an evaluator and its bound arguments (stable across processes and runs)."""
+    if isinstance(evaluate, functools.partial):
+        return (f"{fingerprint(evaluate.func)}{evaluate.args!r}"
+                f"{sorted(evaluate.keywords.items())!r}")
+    return f"{getattr(evaluate, '__module__', '')}.{getattr(evaluate, '__qualname__', repr(evaluate))}"
 
 
 @dataclass(frozen=True)
@@ -202,7 +221,7 @@ def run_sweep(evaluate: Evaluator, configs: Sequence[Config], *, chunk_size: int
         unique.setdefault(config_key(c), dict(c))
     ordered = list(unique.values())
     chunks = chunked(ordered, chunk_size)
-    store = Checkpoint(checkpoint) if checkpoint is not None else None
+    store = Checkpoint(checkpoint, fingerprint(evaluate)) if checkpoint is not None else None
     done = store.load() if store is not None else {}
     pending = [ch for ch in chunks if not all(config_key(c) in done for c in ch)]
     resumed = len(ordered) - sum(len(ch) for ch in pending)
