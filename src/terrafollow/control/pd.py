@@ -67,5 +67,5 @@ class VerticalPD:
             e = np.where(hold, prev, e)
         v = self.kp * e + self.kd * (e - prev) / self.period_s
         self._prev_error_m = e.copy()
-        v = np.clip(v, -self.max_v_ver_mps, self.max_v_ver_mps)
+        v = np.minimum(np.maximum(v, -self.max_v_ver_mps), self.max_v_ver_mps)
         return v if hold is None else np.where(hold, 0.0, v)

@@ -300,12 +300,13 @@ class TerrainFollowingController:
             speed = np.where(final, np.minimum(speed, np.sqrt(2.0 * p.approach_accel_mps2 * dist)), speed)
         return dir_e * speed, dir_n * speed
 
+    def _vector(self, value: ArrayLike) -> NDArray[np.float64]:
+        v = np.asarray(value, dtype=float)
+        return v if v.shape == (self.n,) else np.broadcast_to(v, (self.n,))
+
     def step(self, obs: Observation) -> Command:
         """One control period: observation (arrays (N,)) -> command (arrays (N,))."""
-        shape = (self.n,)
-        east = np.broadcast_to(np.asarray(obs.east_m, float), shape)
-        north = np.broadcast_to(np.asarray(obs.north_m, float), shape)
-        alt = np.broadcast_to(np.asarray(obs.alt_m, float), shape)
+        east, north, alt = (self._vector(v) for v in (obs.east_m, obs.north_m, obs.alt_m))
         self._advance_waypoints(east, north)
         t = self._target
         de, dn = self._wp_e[t] - east, self._wp_n[t] - north

@@ -293,6 +293,16 @@ class Terrain:
             i = int(np.flatnonzero(bad)[0])
             raise ValueError(f"point {i}: east {e[i]!r} m, north {n[i]!r} m is not a finite local position")
         trs = self._frame_transformers(frame)
+        if e.size == 1:  # one vehicle in a control loop: scalar transforms, scalar bilinear
+            worst = OUTSIDE
+            for grid, tr in zip(self._grids, trs):
+                st, hv = grid.bilinear_scalar(*tr.transform(float(e[0]), float(n[0])))
+                if st == OK:
+                    return self._finish(np.array([hv]), np.array([OK], np.int8), shape, with_mask,
+                                        lambda: frame.to_geodetic(e, n))
+                worst = min(worst, st)
+            return self._finish(np.array([np.nan]), np.array([worst], np.int8), shape, with_mask,
+                                lambda: frame.to_geodetic(e, n))
 
         def native(k: int, idx: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
             x, y = trs[k].transform(e[idx], n[idx])

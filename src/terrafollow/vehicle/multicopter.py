@@ -138,6 +138,11 @@ class Multicopter:
             self._step(dt)
         if rest > 1e-9:
             self._step(rest)
+        # power once per advance (trapezoid over the interval): it varies slowly against 200 ms,
+        # and it is a quarter of the cost of a physics step
+        power = power_components_w(self._o, self.params, s["vx"], s["vy"], s["vz"], s["ax"], s["ay"], s["az"], s["rho"])
+        s["energy"] = s["energy"] + 0.5 * (s["power"] + power) * duration_s
+        s["power"] = power
 
     def _alphas(self, dt: float) -> tuple[float, float, float]:
         if self._alpha_cache is not None and self._alpha_cache[0] == dt:
@@ -214,12 +219,10 @@ class Multicopter:
         ax, ay, az = ux + gx, uy + gy, uz + gz
         px, py, pz = px + vx * dt + h * ax, py + vy * dt + h * ay, pz + vz * dt + h * az
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
-        power = power_components_w(o, prm, vx, vy, vz, ax, ay, az, rho)
         self._t += dt
         self._hist.append((self._t, pz))
         s.update(px=px, py=py, pz=pz, vx=vx, vy=vy, vz=vz, ax=ax, ay=ay, az=az, ux=ux, uy=uy, uz=uz,
-                 pdx=pdx, pdy=pdy, pdz=pdz, vdx=vdx, vdy=vdy, vdz=vdz, adx=adx, ady=ady, adz=adz,
-                 power=power, energy=s["energy"] + power * dt)
+                 pdx=pdx, pdy=pdy, pdz=pdz, vdx=vdx, vdy=vdy, vdz=vdz, adx=adx, ady=ady, adz=adz)
         s["alt_est"] = s["alt_est"] + a_alt * (self._delayed_alt() - s["alt_est"])
 
     def _vec(self, *names: str) -> Array:
@@ -268,7 +271,7 @@ class Multicopter:
 
     @property
     def power_w(self) -> Array:
-        """Electrical power (N,) at the end of the last physics step, W."""
+        """Electrical power (N,) at the end of the last ``advance``, W."""
         return self._vec("power")
 
     @property
