@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-import terrafollow.sim.step
+import terrafollow.tuning.step
 
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.tuning.sweep import Checkpoint, Grid, config_key, fingerprint, float_range, run_sweep
@@ -45,17 +45,17 @@ def test_resume_after_crash_gives_the_same_table_with_fewer_evaluations(tmp_path
     assert reference.evaluated == 45 and reference.resumed == 0
 
     ckpt = tmp_path / "sweep.jsonl"
-    real = terrafollow.sim.step.step_metrics
+    real = terrafollow.tuning.step.step_metrics
 
     def dying(response, **kw):  # the job is killed while simulating the chunk holding kp = 1.5
         if np.any(response.kp == 1.5):
             raise RuntimeError("simulated crash")
         return real(response, **kw)
 
-    monkeypatch.setattr(terrafollow.sim.step, "step_metrics", dying)
+    monkeypatch.setattr(terrafollow.tuning.step, "step_metrics", dying)
     with pytest.raises(RuntimeError, match="simulated crash"):
         run_sweep(evaluate_step_chunk, configs, chunk_size=5, workers=1, checkpoint=ckpt, progress=False)
-    monkeypatch.setattr(terrafollow.sim.step, "step_metrics", real)
+    monkeypatch.setattr(terrafollow.tuning.step, "step_metrics", real)
     saved = Checkpoint(ckpt, fingerprint(evaluate_step_chunk)).load()
     assert 0 < len(saved) < 45
     # a crash in the middle of a write leaves a torn last line; it must not block the resume

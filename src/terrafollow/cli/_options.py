@@ -7,9 +7,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
 from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
 from terrafollow.mission import AltitudeFrame, Mission, load_mission
+from terrafollow.scenario import builtin_mission
 from terrafollow.terrain import Terrain
 from terrafollow.vehicle import VehicleParams
 
@@ -55,8 +57,6 @@ def mission_from_args(args: argparse.Namespace, builtin_dem: bool) -> Mission:
         return load_mission(args.mission)
     if not builtin_dem:
         raise ConfigurationError("--mission is required with a --dem other than the built-in one")
-    from terrafollow.scenario import builtin_mission
-
     return builtin_mission()
 
 
@@ -85,8 +85,6 @@ def vehicle_params(args: argparse.Namespace) -> VehicleParams:
 
 def add_flight_arguments(parser: argparse.ArgumentParser) -> None:
     """DEM, mission, controller and vehicle options: everything a simulated flight needs."""
-    from terrafollow.cli.common import add_dem_arguments
-
     add_dem_arguments(parser)
     add_mission_arguments(parser)
     add_controller_arguments(parser)
@@ -105,8 +103,6 @@ class FlightSetup:
 
 def open_flight(args: argparse.Namespace) -> tuple[Terrain, FlightSetup]:
     """Open the terrain (a context manager: close it) and resolve the rest of the flight options."""
-    from terrafollow.cli.common import open_dem, uses_builtin_dem
-
     terrain = open_dem(args)
     try:
         mission = mission_from_args(args, uses_builtin_dem(args))

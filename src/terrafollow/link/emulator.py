@@ -578,7 +578,7 @@ class Emulator:
                     self._ack(command, c.MAV_RESULT_FAILED)
                     self._event("arming refused: pre-arm checks")
                 elif self.mode not in ("GUIDED", "STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD"):
-                    self._statustext(c.MAV_SEVERITY_CRITICAL, f"Arm: Mode not armable")
+                    self._statustext(c.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
                     self._ack(command, c.MAV_RESULT_FAILED)
                 else:
                     self.armed = True

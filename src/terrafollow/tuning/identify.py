@@ -31,6 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError, TerrafollowError
+from terrafollow.sim.log import FlightLog
+from terrafollow.vehicle import Multicopter, VehicleParams
 
 BOUNDS: dict[str, tuple[float, float]] = {"wpnav_accel_z_mps2": (0.2, 8.0), "sensing_delay_s": (0.0, 1.5),
                                           "psc_jerk_z_mps3": (0.5, 50.0), "sensing_lag_s": (0.0, 1.5),
@@ -75,7 +77,6 @@ def read_step_log(path: str | Path) -> StepLog:
         raise TerrafollowError(f"{path}: no such log file")
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        from terrafollow.sim.log import FlightLog
 
         log = FlightLog.read_csv(path)
         return StepLog(cmd_t_s=log.t_s, cmd_v_up_mps=log.v_cmd_up_mps, alt_t_s=log.t_s,
@@ -130,7 +131,6 @@ def replay(log: StepLog, vehicle) -> NDArray[np.float64]:
     The model (its own sensing: delay and filtering) starts hovering at the logged altitude at the
     first command; samples before the first command are not modelled (hover at that altitude).
     """
-    from terrafollow.vehicle.multicopter import Multicopter
 
     start = float(np.interp(log.cmd_t_s[0], log.alt_t_s, log.alt_m))
     veh = Multicopter(vehicle, np.array([[0.0, 0.0, start]]))
@@ -172,7 +172,6 @@ def identify(log: StepLog, base=None, names: tuple[str, ...] = IDENTIFIED) -> Id
     """
     from scipy.optimize import differential_evolution, least_squares
 
-    from terrafollow.vehicle.params import VehicleParams
 
     base = base if base is not None else VehicleParams()
     unknown = [n for n in names if n not in BOUNDS]

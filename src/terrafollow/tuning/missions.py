@@ -34,8 +34,16 @@ from pathlib import Path
 
 import numpy as np
 
+from terrafollow.control import ControllerParams
+from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError, TerrafollowError
-from terrafollow.tuning.sweep import Config, Row
+from terrafollow.geodesy import LocalFrame, distance_m
+from terrafollow.mission import load_mission
+from terrafollow.mission.model import AltitudeFrame, Mission, Waypoint
+from terrafollow.sim.simulator import SimulationError, simulate_batch
+from terrafollow.terrain import Terrain, builtin_terrain
+from terrafollow.tuning.sweep import Config, Row, config_key, run_sweep
+from terrafollow.vehicle import VehicleParams, max_level_speed_mps
 
 BUILTIN_DEM = "builtin"
 """DEM name of matplotlib's Jacksboro DEM (``terrafollow.terrain.builtin_terrain``)."""
@@ -64,8 +72,6 @@ class MissionCase:
 
     def load(self):  # -> terrafollow.mission.Mission
         """The mission (file read, or generated waypoints at ``target_agl_m`` above terrain)."""
-        from terrafollow.mission import load_mission
-        from terrafollow.mission.model import AltitudeFrame, Mission, Waypoint
 
         if self.mission is not None:
             return load_mission(self.mission)
@@ -78,7 +84,6 @@ class MissionCase:
 @functools.lru_cache(maxsize=8)
 def open_terrain(dem: tuple[str, ...]):  # -> terrafollow.terrain.Terrain
     """Open a DEM once per process (workers keep it between chunks)."""
-    from terrafollow.terrain import Terrain, builtin_terrain
 
     if dem == (BUILTIN_DEM,):
         return builtin_terrain()
@@ -99,7 +104,6 @@ def random_routes(dem: tuple[str, ...], count: int, *, seed: int, legs: int = 2,
     the route (sampled every ``sample_m``, also sideways) must be valid DEM data, so a vehicle that
     overshoots a corner stays over covered ground.
     """
-    from terrafollow.geodesy import LocalFrame, distance_m
 
     terrain = open_terrain(tuple(dem))
     west, south, east, north = terrain.bounds_wgs84
@@ -205,10 +209,6 @@ def evaluate_case_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
     Configurations carry ``kp``, ``kd`` and ``look_ahead_m`` (missing ones take the paper's values) and
     the case index. Rows: ``agl_rms_m``, ``agl_std_m``, ``flight_time_s``, ``min_agl_m``, ``score``.
     """
-    from terrafollow.control import ControllerParams
-    from terrafollow.control.pd import PAPER_KD, PAPER_KP
-    from terrafollow.sim.simulator import SimulationError, simulate_batch
-    from terrafollow.vehicle import VehicleParams, max_level_speed_mps
 
     index = {int(c[CASE_KEY]) for c in chunk}
     if len(index) != 1:
@@ -244,7 +244,6 @@ def combine_cases(configs: Sequence[Config], case_rows: Sequence[Row], setup: Mi
     Each row: the configuration, ``<case>:<metric>`` for every case and metric, and ``agl_rms_m``,
     ``flight_time_s``, ``score`` as means over the cases.
     """
-    from terrafollow.tuning.sweep import config_key
 
     by_key = {config_key(r_cfg): r for r_cfg, r in
               ((({k: v for k, v in r.items() if k not in CASE_METRICS}), r) for r in case_rows)}
@@ -278,7 +277,6 @@ def sweep_missions(configs: Sequence[Config], setup: MissionSetup, *, workers: i
     """Run ``configs`` on every case: one chunk per case (all configurations in one batch), cases spread
     over the workers or the Dask cluster, checkpointed per (case, configuration). Returns
     (``SweepResult`` of the per-case rows, combined rows per configuration as ``combine_cases``)."""
-    from terrafollow.tuning.sweep import config_key, run_sweep
 
     unique = list({config_key(c): dict(c) for c in configs}.values())
     expanded = [{**c, CASE_KEY: float(j)} for j in range(len(setup.cases)) for c in unique]

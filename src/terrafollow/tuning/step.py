@@ -27,9 +27,23 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.control.pd import PAPER_KD, PAPER_KP, PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S
+from terrafollow.control.pd import (
+    PAPER_KD,
+    PAPER_KP,
+    PAPER_MAX_V_VER_MPS,
+    PAPER_PERIOD_S,
+)
 from terrafollow.errors import ConfigurationError
-from terrafollow.tuning.sweep import Config, Grid, Row, SweepResult, float_range, run_sweep
+from terrafollow.sim.step import step_metrics, step_response
+from terrafollow.tuning.sweep import (
+    Config,
+    Grid,
+    Row,
+    SweepResult,
+    float_range,
+    run_sweep,
+)
+from terrafollow.vehicle import VehicleParams
 
 PAPER_GAIN_VALUES = float_range(0.0, 2.0, 0.1)
 """The paper's grid for each of Kp and Kd: 0.0 to 2.0 in steps of 0.1 (21 values, 441 pairs)."""
@@ -75,8 +89,6 @@ class StepSetup:
             raise ConfigurationError(f"step duration must be > 0 s, got {self.duration_s!r}")
 
     def simulate(self, kp: NDArray[np.float64], kd: NDArray[np.float64]):  # -> terrafollow.sim.step.StepResponse
-        from terrafollow.sim.step import step_response
-        from terrafollow.vehicle import VehicleParams
 
         return step_response(kp, kd, start_m=self.start_m, end_m=self.end_m, duration_s=self.duration_s,
                              vehicle=self.vehicle if self.vehicle is not None else VehicleParams(),
@@ -86,7 +98,6 @@ class StepSetup:
 def evaluate_step_chunk(chunk: list[Config], setup: StepSetup = StepSetup(),
                         cost: StepCost = StepCost()) -> list[Row]:
     """Sweep evaluator: one batched step response for the chunk's ``kp``/``kd``; metrics and cost per row."""
-    from terrafollow.sim.step import step_metrics
 
     kp = np.array([c["kp"] for c in chunk], dtype=float)
     kd = np.array([c["kd"] for c in chunk], dtype=float)
