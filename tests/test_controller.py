@@ -173,3 +173,20 @@ def test_params_validation():
         ControllerParams(stop_fraction=0.0)
     with pytest.raises(ConfigurationError):
         ControllerParams(steering="teleport")
+
+
+def test_turns_are_taken_at_the_corner_speed():
+    # a 90 degree turn: v_c^2 = a e / (1 - cos 90) = 1.5 * 3 = 4.5 m^2/s^2; 10 m before it the
+    # speed allows braking to v_c: sqrt(4.5 + 2 * 1.5 * 10) = 5.87 m/s
+    route = Route(np.array([[0.0, 0.0], [500.0, 0.0], [500.0, 500.0]]))
+    params = ControllerParams(approach_accel_mps2=1.5, corner_error_m=3.0, kd=0.0)
+    ctrl = TerrainFollowingController(params, route, flat())
+    ctrl.step(obs(0.0, 0.0, 140.0))
+    cmd = ctrl.step(obs(490.0, 0.0, 140.0))
+    assert cmd.v_east_mps[0] == pytest.approx(np.sqrt(4.5 + 30.0))
+    # a 6 degree turn barely slows: v_c = sqrt(4.5 / (1 - cos 6 deg)) = 28.1 m/s, above 15 m/s
+    bend = np.radians(6.0)
+    gentle = Route(np.array([[0.0, 0.0], [500.0, 0.0], [500.0 + 500 * np.cos(bend), 500 * np.sin(bend)]]))
+    ctrl = TerrainFollowingController(params, gentle, flat())
+    ctrl.step(obs(0.0, 0.0, 140.0))
+    assert ctrl.step(obs(495.0, 0.0, 140.0)).v_east_mps[0] == pytest.approx(15.0)

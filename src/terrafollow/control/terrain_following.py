@@ -18,8 +18,12 @@ the paper says anything:
 
 - ``steering="leg"`` follows the leg with a cross-track correction instead of pointing at the
   waypoint (real ArduCopter ignores direction changes while lean-saturated; see the flight link).
-- ``approach_accel_mps2`` caps the speed near the final waypoint to ``sqrt(2 a d)`` so the
-  vehicle stops there instead of overshooting; the paper does not say how its mission ended.
+- ``approach_accel_mps2`` and ``corner_error_m`` cap the speed approaching a waypoint to
+  ``sqrt(v_c^2 + 2 a d)``: the vehicle stops at the final waypoint (v_c = 0) instead of
+  overshooting it, and takes a turn of angle theta at ``v_c = sqrt(a e / (1 - cos theta))``, the
+  speed at which an arc of lateral acceleration ``a`` strays at most ``e`` from the new leg. The
+  paper flew at full speed into every turn and does not say how its mission ended; with a
+  multicopter's real inertia that cut corners by 15-20 m.
 - Missing terrain at the look-ahead point gives a zero command flagged ``terrain_valid=False``:
   the controller never descends on missing data; what to do next belongs to the caller.
 
@@ -67,7 +71,8 @@ class ControllerParams:
     acceptance_radius_m : a waypoint is reached within this distance, m.
     steering : ``"waypoint"`` (paper eq. 5) or ``"leg"`` (along the leg with cross-track correction).
     cross_track_gain_per_s : with ``steering="leg"``, lateral correction speed per metre off the leg, 1/s.
-    approach_accel_mps2 : deceleration budget toward the final waypoint, m/s^2 (0 disables the cap).
+    approach_accel_mps2 : deceleration and turning budget toward a waypoint, m/s^2 (0: no speed cap).
+    corner_error_m : allowed excursion from the route at a turn, m; sets the corner speed.
     """
 
     target_agl_m: ArrayLike = 40.0
@@ -82,6 +87,7 @@ class ControllerParams:
     steering: Steering = "waypoint"
     cross_track_gain_per_s: float = 0.2
     approach_accel_mps2: float = 1.5
+    corner_error_m: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("target_agl_m", "kp", "kd", "look_ahead_m", "max_v_ver_mps", "max_v_hor_mps"):
@@ -96,8 +102,9 @@ class ControllerParams:
             raise ConfigurationError(f"controller acceptance_radius_m must be > 0, got {self.acceptance_radius_m!r}")
         if self.steering not in ("waypoint", "leg"):
             raise ConfigurationError(f"controller steering must be 'waypoint' or 'leg', got {self.steering!r}")
-        if self.cross_track_gain_per_s < 0 or self.approach_accel_mps2 < 0:
-            raise ConfigurationError("controller cross_track_gain_per_s and approach_accel_mps2 must be >= 0")
+        if self.cross_track_gain_per_s < 0 or self.approach_accel_mps2 < 0 or not self.corner_error_m > 0:
+            raise ConfigurationError("controller cross_track_gain_per_s and approach_accel_mps2 must be >= 0, "
+                                     "corner_error_m > 0")
 
 
 @dataclass(frozen=True)
@@ -203,6 +210,7 @@ class TerrainFollowingController:
         self._unit_e = np.ascontiguousarray(route.leg_unit[:, 0])
         self._unit_n = np.ascontiguousarray(route.leg_unit[:, 1])
         self._leg_len = route.leg_length_m
+        self._corner_v2 = _corner_speed2(route, params)
         self._pd = VerticalPD(np.broadcast_to(np.asarray(params.kp, float), shape),
                               np.broadcast_to(np.asarray(params.kd, float), shape),
                               params.period_s, self._vmax_ver)
@@ -296,8 +304,8 @@ class TerrainFollowingController:
             dir_e = np.where(on_leg, steer_e * inv, dir_e)
             dir_n = np.where(on_leg, steer_n * inv, dir_n)
         if p.approach_accel_mps2 > 0:
-            final = self._target == self._wp_e.shape[0] - 1
-            speed = np.where(final, np.minimum(speed, np.sqrt(2.0 * p.approach_accel_mps2 * dist)), speed)
+            corner = self._corner_v2[self._target]
+            speed = np.minimum(speed, np.sqrt(corner + 2.0 * p.approach_accel_mps2 * dist))
         return dir_e * speed, dir_n * speed
 
     def _vector(self, value: ArrayLike) -> NDArray[np.float64]:
@@ -328,3 +336,16 @@ class TerrainFollowingController:
             waypoint_index=t.copy(), horizontal_stop=stop, complete=self._complete.copy(),
             terrain_valid=valid, cross_track_m=cross,
         )
+
+
+def _corner_speed2(route: Route, params: ControllerParams) -> NDArray[np.float64]:
+    """Squared speed (m^2/s^2) allowed at each waypoint: 0 at the last, inf at the first, turn-limited between."""
+    w = route.waypoints_m.shape[0]
+    v2 = np.full(w, np.inf)
+    v2[-1] = 0.0
+    if w > 2:
+        cos_turn = np.einsum("ij,ij->i", route.leg_unit[:-1], route.leg_unit[1:])
+        with np.errstate(divide="ignore"):
+            v2[1:-1] = np.where(cos_turn < 1.0, params.approach_accel_mps2 * params.corner_error_m
+                                / (1.0 - np.minimum(cos_turn, 1.0)), np.inf)
+    return v2
