@@ -120,7 +120,7 @@ def bench_speed(path: Path) -> None:
         tr_local = Transformer.from_crs(frame.crs, "EPSG:4326", always_xy=True)
         t_proj = best_of(lambda: tr_local.transform(east, north), 20)
         print("simulator hot path, Terrain.heights_local_m on 1000 vehicles per call:")
-        print(f"  {t_local * 1e6:10.1f} us per call ({1000 / t_local:,.0f} points/s), of which pyproj's aeqd -> "
+        print(f"  {t_local * 1e6:10.1f} us per call ({1000 / t_local:,.0f} points/s), of which pyproj's local-frame -> "
               f"raster CRS transform {t_proj * 1e6:.1f} us; 1000 vehicles x 5 Hz uses {5 * t_local * 100:.2f} % of one core")
         t_max = best_of(lambda: t.max_height_m(lat[:1000], lon[:1000], 50.0, with_mask=True), 3)
         print(f"conservative Terrain.max_height_m, radius 50 m: {t_max * 1e6 / 1000:.1f} us per point (1000 points per call)")

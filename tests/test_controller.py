@@ -184,7 +184,7 @@ def test_turns_are_taken_at_the_corner_speed():
     ctrl.step(obs(0.0, 0.0, 140.0))
     cmd = ctrl.step(obs(490.0, 0.0, 140.0))
     assert cmd.v_east_mps[0] == pytest.approx(np.sqrt(4.5 + 30.0))
-    # a 6 degree turn barely slows: v_c = sqrt(4.5 / (1 - cos 6 deg)) = 28.1 m/s, above 15 m/s
+    # a 6 degree turn barely slows: v_c = sqrt(4.5 / (1 - cos 6 deg)) = 28.7 m/s, above 15 m/s
     bend = np.radians(6.0)
     gentle = Route(np.array([[0.0, 0.0], [500.0, 0.0], [500.0 + 500 * np.cos(bend), 500 * np.sin(bend)]]))
     ctrl = TerrainFollowingController(params, gentle, flat())

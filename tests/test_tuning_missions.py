@@ -114,3 +114,19 @@ def test_cli_lookahead_and_vehicle_file(tmp_path, capsys):
     vehicle.write_text(json.dumps({"no_such_param": 1}))
     assert main(["tune", "lookahead", "--vehicle", str(vehicle)]) == 2
     assert "no_such_param" in capsys.readouterr().err
+
+
+def test_cli_auto_tunes_on_the_users_own_dem_and_missions(tmp_path):
+    """`tune auto --dem ... --train/--held-out ...`: not tied to the shared data layout."""
+    from terrafollow.cli.main import main
+
+    route = tmp_path / "held.csv"
+    route.write_text("lat,lon,agl_m\n36.50792,-84.20958,40\n36.50900,-84.21300,40\n")
+    out = tmp_path / "auto"
+    code = main(["tune", "auto", "--dem", "builtin", "--held-out", str(route), "--per-dem", "1", "--maxiter", "1",
+                 "--popsize", "2", "--replicates", "1", "--leg", "200", "--workers", "1", "--no-progress",
+                 "--out", str(out)])
+    assert code == 0
+    table = (out / "autotune.md").read_text()
+    assert "| held |" in table and "heldout-0" in table and "train-0" in table
+    assert main(["tune", "auto", "--train", str(route)]) == 2  # missions without the DEM they fly over

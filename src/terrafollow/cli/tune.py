@@ -66,9 +66,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         s.set_defaults(func=run_mission_grid)
 
     s = tsub.add_parser("auto", help="auto-tune Kp, Kd, look-ahead on training missions; judge on held-out ones")
-    s.add_argument("--data", type=Path,
-                   help="shared data folder (dem/, missions/): train on generated routes over its DEMs and "
-                        "Jacksboro, hold out its real missions (default: Jacksboro routes only)")
+    src = s.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path,
+                     help="shared data folder (dem/, missions/): train on generated routes over its DEMs and "
+                          "Jacksboro, hold out its real missions (default: Jacksboro routes only)")
+    src.add_argument("--dem", nargs="+", metavar="PATH",
+                     help="your DEM (tiles of one mosaic): train on --train missions plus --per-dem generated "
+                          "routes over it, judge on --held-out missions plus as many other generated routes")
+    s.add_argument("--train", nargs="+", default=[], metavar="MISSION", help="training mission files (with --dem)")
+    s.add_argument("--held-out", nargs="+", default=[], metavar="MISSION",
+                   help="held-out mission files (with --dem), never flown while tuning")
+    s.add_argument("--agl", type=float, default=40.0, metavar="M", help="wanted height above ground, with --dem (%(default)s m)")
     s.add_argument("--per-dem", type=int, default=2, help="generated routes per DEM (%(default)s)")
     s.add_argument("--leg", type=float, default=500.0, metavar="M", help="leg length of generated routes (%(default)s)")
     s.add_argument("--maxiter", type=int, default=8, help="generations of differential evolution (%(default)s)")
@@ -231,11 +239,25 @@ def run_mission_grid(args: argparse.Namespace) -> int:
 
 def run_auto(args: argparse.Namespace) -> int:
     from terrafollow.tuning.autotune import PAPER_CONFIG, auto_tune, compare, comparison_table
-    from terrafollow.tuning.missions import MissionSetup, standard_split
+    from terrafollow.tuning.missions import MissionSetup, cases_from_args, random_routes, standard_split
 
     if args.data is not None and not (args.data / "dem").is_dir():
         raise ConfigurationError(f"{args.data}: no dem/ folder (expected the shared data layout)")
-    train, held = standard_split(args.data, per_dem=args.per_dem, seed=2022 + args.seed, leg_m=args.leg)
+    if (args.train or args.held_out) and not args.dem:
+        raise ConfigurationError("--train and --held-out need --dem (the DEM the missions are flown over)")
+    if args.dem:
+        dem = tuple(args.dem)
+        seed = 2022 + args.seed
+        train = (*cases_from_args(dem, args.train, args.agl),
+                 *random_routes(dem, args.per_dem, seed=seed, leg_m=args.leg, target_agl_m=args.agl, prefix="train-"))
+        held = (*cases_from_args(dem, args.held_out, args.agl),
+                *random_routes(dem, args.per_dem, seed=seed + 1, leg_m=args.leg, target_agl_m=args.agl,
+                               prefix="heldout-"))
+        if not train or not held:
+            raise ConfigurationError("auto-tuning needs training and held-out missions: give --train/--held-out "
+                                     "files or --per-dem >= 1")
+    else:
+        train, held = standard_split(args.data, per_dem=args.per_dem, seed=2022 + args.seed, leg_m=args.leg)
     vehicle = load_vehicle(args.vehicle)
     common = dict(vehicle=vehicle, seed=args.seed, replicates=args.replicates)
     train_setup = MissionSetup(cases=train, **common)
