@@ -104,6 +104,24 @@ def constant_ground(height_m: float):
     return ground
 
 
+def _check_route_coverage(terrain: Terrain, mission: Mission, route: Route, frame: LocalFrame,
+                          spacing_m: float = 10.0) -> None:
+    """Fail before flying when the route itself leaves the DEM or crosses a void, naming the first point."""
+    points = [route.waypoints_m[:1]]
+    for start, unit, length in zip(route.waypoints_m[:-1], route.leg_unit, route.leg_length_m):
+        along = np.arange(1, int(np.ceil(length / spacing_m)) + 1) * (length / max(np.ceil(length / spacing_m), 1))
+        points.append(start + unit * along[:, None])
+    xy = np.concatenate(points)
+    _, valid = terrain.heights_local_m(frame, xy[:, 0], xy[:, 1], with_mask=True)
+    if not valid.all():
+        i = int(np.flatnonzero(~valid)[0])
+        dist = float(np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))[i])
+        lat, lon = frame.to_geodetic(xy[i, 0], xy[i, 1])
+        raise SimulationError(
+            f"{mission.path}: the route leaves the DEM or crosses a void {dist:.0f} m along it "
+            f"(lat {float(lat):.6f}, lon {float(lon):.6f}); run `terrafollow check` for the whole verdict")
+
+
 def default_max_time_s(route: Route, params: ControllerParams) -> float:
     """A generous time limit: the route at a tenth of the commanded speed, plus 5 minutes."""
     speed = float(np.min(np.asarray(params.max_v_hor_mps, float)))
@@ -147,6 +165,7 @@ def simulate_batch(
         home_ground_m = terrain.height_m(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
     except TerrafollowError as exc:
         raise SimulationError(f"{mission.path}: first waypoint: {exc}") from None
+    _check_route_coverage(terrain, mission, route, frame)
     if adjust:
         ctrl = TerrainFollowingController(params, route, terrain_ground(terrain, frame), n=n)
     else:
