@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, replace
+import json
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -43,12 +45,30 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
 def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     d = VehicleParams()
     g = parser.add_argument_group("vehicle model (defaults: ArduCopter 4.7 SITL quad, 3 kg)")
-    g.add_argument("--angle-max", type=float, default=d.angle_max_deg, metavar="DEG", help="ANGLE_MAX lean limit, deg (%(default)s)")
-    g.add_argument("--accel-z", type=float, default=d.wpnav_accel_z_mps2, metavar="MPS2",
-                   help="WPNAV_ACCEL_Z vertical acceleration, m/s^2 (%(default)s)")
-    g.add_argument("--gnss-noise", type=float, default=d.gnss_noise_m, metavar="M", help="GNSS horizontal noise 1-sigma, m (%(default)s)")
-    g.add_argument("--baro-noise", type=float, default=d.baro_noise_m, metavar="M", help="altitude noise 1-sigma, m (%(default)s)")
+    g.add_argument("--vehicle", type=Path, metavar="V.json",
+                   help="vehicle model from `terrafollow tune identify --out` (the options below override it)")
+    g.add_argument("--angle-max", type=float, metavar="DEG", help=f"ANGLE_MAX lean limit, deg ({d.angle_max_deg:g})")
+    g.add_argument("--accel-z", type=float, metavar="MPS2",
+                   help=f"WPNAV_ACCEL_Z vertical acceleration, m/s^2 ({d.wpnav_accel_z_mps2:g})")
+    g.add_argument("--gnss-noise", type=float, metavar="M", help=f"GNSS horizontal noise 1-sigma, m ({d.gnss_noise_m:g})")
+    g.add_argument("--baro-noise", type=float, metavar="M", help=f"altitude noise 1-sigma, m ({d.baro_noise_m:g})")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (%(default)s)")
+
+
+def load_vehicle(path: Path | None) -> VehicleParams:
+    """VehicleParams from a JSON object of its fields (as ``tune identify --out`` writes); None: defaults."""
+    if path is None:
+        return VehicleParams()
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigurationError(f"{path}: cannot read vehicle model: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{path}: line {exc.lineno}: not JSON: {exc.msg}") from None
+    known = {f.name for f in fields(VehicleParams)}
+    if not isinstance(data, dict) or set(data) - known:
+        raise ConfigurationError(f"{path}: unknown vehicle parameters {sorted(set(data) - known) if isinstance(data, dict) else data!r}")
+    return VehicleParams(**data)
 
 
 def mission_from_args(args: argparse.Namespace, builtin_dem: bool) -> Mission:
@@ -79,8 +99,11 @@ def controller_params(args: argparse.Namespace, agl_m: float) -> ControllerParam
 
 
 def vehicle_params(args: argparse.Namespace) -> VehicleParams:
-    return replace(VehicleParams(), angle_max_deg=args.angle_max, wpnav_accel_z_mps2=args.accel_z,
-                   gnss_noise_m=args.gnss_noise, baro_noise_m=args.baro_noise)
+    """``--vehicle`` (or the defaults) with the vehicle options given on the command line applied."""
+    given = {name: value for name, value in (("angle_max_deg", args.angle_max), ("wpnav_accel_z_mps2", args.accel_z),
+                                             ("gnss_noise_m", args.gnss_noise), ("baro_noise_m", args.baro_noise))
+             if value is not None}
+    return replace(load_vehicle(args.vehicle), **given)
 
 
 def add_flight_arguments(parser: argparse.ArgumentParser) -> None:

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     result.log.write_csv(out / "log.csv")
     metrics = flight_metrics(result.log, agl, args.ceiling)
     report = {"mission": mission.path, "target_agl_m": agl, "completed": result.completed,
-              "controller": {k: v for k, v in asdict(params).items()}, "metrics": asdict(metrics)}
+              "controller": asdict(params), "vehicle": asdict(vehicle), "metrics": asdict(metrics)}
     print(f"mission {mission.path}: {len(mission.waypoints)} waypoints, {mission.length_m:.0f} m; "
           f"wanted AGL {agl:g} m; heights in {datum}")
     print(format_metrics(metrics, title="With terrain following"))

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
+from terrafollow.cli._options import load_vehicle
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.tuning.identify import BOUNDS, IDENTIFIED
@@ -122,24 +123,6 @@ def _mission_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--seed", type=int, default=0, help="route and sensor-noise seed (%(default)s)")
     s.add_argument("--replicates", type=int, default=4, help="noise replicates per configuration (%(default)s)")
     s.add_argument("--vehicle", type=Path, help="vehicle model JSON (from `tune identify --out`)")
-
-
-def load_vehicle(path: Path | None):
-    """VehicleParams from a JSON object of its fields (as ``tune identify --out`` writes); None: defaults."""
-    from terrafollow.vehicle import VehicleParams
-
-    if path is None:
-        return VehicleParams()
-    try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise ConfigurationError(f"{path}: cannot read vehicle model: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigurationError(f"{path}: line {exc.lineno}: not JSON: {exc.msg}") from None
-    known = {f.name for f in fields(VehicleParams)}
-    if not isinstance(data, dict) or set(data) - known:
-        raise ConfigurationError(f"{path}: unknown vehicle parameters {sorted(set(data) - known) if isinstance(data, dict) else data!r}")
-    return VehicleParams(**data)
 
 
 def _setup(args: argparse.Namespace):
