@@ -190,3 +190,9 @@ def test_turns_are_taken_at_the_corner_speed():
     ctrl = TerrainFollowingController(params, gentle, flat())
     ctrl.step(obs(0.0, 0.0, 140.0))
     assert ctrl.step(obs(495.0, 0.0, 140.0)).v_east_mps[0] == pytest.approx(15.0)
+
+
+def test_per_vehicle_parameters_must_match_the_vehicle_count():
+    route = Route(np.array([[0.0, 0.0], [100.0, 0.0]]))
+    with pytest.raises(ConfigurationError, match="kp has 3 values for 2 vehicles"):
+        TerrainFollowingController(ControllerParams(kp=np.array([1.0, 1.5, 2.0])), route, flat(), n=2)

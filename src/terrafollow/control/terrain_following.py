@@ -201,6 +201,10 @@ class TerrainFollowingController:
         self.ground = ground
         self.n = int(n)
         shape = (self.n,)
+        for name in ("target_agl_m", "kp", "kd", "look_ahead_m", "max_v_ver_mps", "max_v_hor_mps"):
+            size = np.size(getattr(params, name))
+            if np.ndim(getattr(params, name)) and size not in (1, self.n):
+                raise ConfigurationError(f"controller {name} has {size} values for {self.n} vehicles")
         self._agl = np.broadcast_to(np.asarray(params.target_agl_m, float), shape)
         self._look = np.broadcast_to(np.asarray(params.look_ahead_m, float), shape)
         self._vmax_ver = np.broadcast_to(np.asarray(params.max_v_ver_mps, float), shape)

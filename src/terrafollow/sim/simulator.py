@@ -156,7 +156,7 @@ def simulate_batch(
     max_time_s : stop after this simulated time even if not complete (default from route length).
     seed : seed of the sensor-noise generator (None: fresh entropy).
     record : keep every row (needed for logs and figures); False keeps only the summary.
-    progress : show a progress bar of simulated time on stderr.
+    progress : show a progress bar of the route flown (by vehicle 0) on stderr.
     """
     vehicle = vehicle or VehicleParams()
     frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
