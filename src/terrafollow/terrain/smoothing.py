@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import correlate1d
 
 
 def kernel_radius_cells(sigma_cells: float) -> int:
@@ -32,6 +31,8 @@ def smooth_window(z: NDArray[np.floating], sigma_rows: float, sigma_cols: float)
 
     Returns float32 of the same shape; NaN exactly where ``z`` is NaN.
     """
+    from scipy.ndimage import correlate1d  # here, not at import: only smoothing needs scipy.ndimage
+
     valid = np.isfinite(z)
     w = valid.astype(float)
     wz = np.where(valid, z, 0.0).astype(float)
