@@ -23,3 +23,12 @@ def decode_text(data: bytes, path: str, what: str) -> str:
         raise MissionError(
             f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}), not a {what} file",
             path=path, location=f"line {_line_of(data, exc.start)}") from None
+
+
+def parse_float(text: str, what: str, path: str, location: str, decimal_comma: bool = False) -> float:
+    """``float(text)`` (``,`` as the decimal mark if ``decimal_comma``), or a MissionError naming
+    the file, the line or item, the field and the text as the user wrote it."""
+    try:
+        return float(text.replace(",", ".") if decimal_comma else text)
+    except ValueError:
+        raise MissionError(f"{what} {text!r} is not a number", path=path, location=location) from None

@@ -28,7 +28,7 @@ import math
 from pathlib import Path
 
 from terrafollow.errors import MissionError
-from terrafollow.mission._text import decode_text
+from terrafollow.mission._text import decode_text, parse_float
 from terrafollow.mission.mavlink_items import FRAMES, MissionItem, convert_items
 from terrafollow.mission.model import AltitudeFrame, Mission, make_waypoint
 
@@ -55,11 +55,7 @@ def _column(header: list[str], names: set[str], what: str, path: str, required: 
 def _cell(row: list[str], index: int | None, what: str, path: str, location: str, decimal_comma: bool = False) -> float | None:
     if index is None or not row[index].strip():
         return None
-    text = row[index].replace(",", ".") if decimal_comma else row[index]
-    try:
-        return float(text)
-    except ValueError:
-        raise MissionError(f"{what} {row[index]!r} is not a number", path=path, location=location) from None
+    return parse_float(row[index], what, path, location, decimal_comma)
 
 
 def read_csv(data: bytes, path: str) -> Mission:
@@ -141,7 +137,4 @@ def _read_qgc_items(rows: list[tuple[int, str]], header: list[str], delimiter: s
         items.append(MissionItem(seq, command, frame, params, location))  # type: ignore[arg-type]
     if not items:
         raise MissionError("QGroundControl CSV has no mission items after the home row", path=path)
-    result = convert_items(items, path, None)
-    return Mission(path=path, waypoints=tuple(result.waypoints), home=home, name=Path(path).stem, format="csv",
-                   takeoff_alt_m=result.takeoff_alt_m, takeoff_alt_frame=result.takeoff_alt_frame,
-                   end_action=result.end_action, skipped=tuple(result.skipped))
+    return convert_items(items, path, None).mission(path, "csv", home)

@@ -37,11 +37,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as _mav
 
 from terrafollow.errors import MissionError
-from terrafollow.mission.model import AltitudeFrame, EndAction, Waypoint, make_waypoint
+from terrafollow.mission.model import AltitudeFrame, EndAction, Mission, Waypoint, make_waypoint
 
 _CMD = _mav.enums["MAV_CMD"]
 
@@ -135,6 +137,12 @@ class ItemsResult:
     takeoff_alt_m: float | None = None
     takeoff_alt_frame: AltitudeFrame | None = None
     end_action: EndAction | None = None
+
+    def mission(self, path: str, format: str, home: Waypoint | None, **facts: Any) -> Mission:
+        """The :class:`Mission` of these items; ``facts`` are the reader's mission-level fields."""
+        return Mission(path=path, waypoints=tuple(self.waypoints), home=home, name=Path(path).stem, format=format,
+                       takeoff_alt_m=self.takeoff_alt_m, takeoff_alt_frame=self.takeoff_alt_frame,
+                       end_action=self.end_action, skipped=tuple(self.skipped), **facts)
 
 
 def _no_position(lat: float, lon: float) -> bool:

@@ -33,7 +33,6 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as _mav
@@ -226,17 +225,5 @@ def read_plan(data: bytes, path: str) -> Mission:
 
     if not items:
         raise MissionError("plan has no mission items", path=path, location="mission.items")
-    result = convert_items(items, path, default_speed)
-    return Mission(
-        path=path,
-        waypoints=tuple(result.waypoints),
-        home=home,
-        name=Path(path).stem,
-        format="plan",
-        default_speed_mps=default_speed,
-        takeoff_alt_m=result.takeoff_alt_m,
-        takeoff_alt_frame=result.takeoff_alt_frame,
-        end_action=result.end_action,
-        vehicle_type=vehicle_type,
-        skipped=tuple(result.skipped),
-    )
+    return convert_items(items, path, default_speed).mission(path, "plan", home, default_speed_mps=default_speed,
+                                                             vehicle_type=vehicle_type)

@@ -19,10 +19,9 @@ blank lines are ignored. The items then follow the rules of
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from terrafollow.errors import MissionError
-from terrafollow.mission._text import decode_text
+from terrafollow.mission._text import decode_text, parse_float
 from terrafollow.mission.mavlink_items import FRAMES, MissionItem, convert_items, frame_name
 from terrafollow.mission.model import Mission, make_waypoint
 
@@ -38,13 +37,6 @@ def _int_field(text: str, what: str, path: str, location: str) -> int:
     if not math.isfinite(value) or value != int(value):
         raise MissionError(f"{what} {text!r} is not an integer", path=path, location=location)
     return int(value)
-
-
-def _float_field(text: str, what: str, path: str, location: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise MissionError(f"{what} {text!r} is not a number", path=path, location=location) from None
 
 
 def read_wpl(data: bytes, path: str) -> Mission:
@@ -76,7 +68,7 @@ def read_wpl(data: bytes, path: str) -> Mission:
         frame = _int_field(fields[2], "COORD_FRAME", path, location)
         command = _int_field(fields[3], "COMMAND", path, location)
         names = ("PARAM1", "PARAM2", "PARAM3", "PARAM4", "LAT", "LON", "ALT")
-        params = tuple(_float_field(f, n, path, location) for f, n in zip(fields[4:11], names))
+        params = tuple(parse_float(f, n, path, location) for f, n in zip(fields[4:11], names))
         _int_field(fields[1], "CURRENT_WP", path, location)
         _int_field(fields[11], "AUTOCONTINUE", path, location)
         if has_home and seq == 0:
@@ -90,15 +82,4 @@ def read_wpl(data: bytes, path: str) -> Mission:
         seq += 1
     if not items:
         raise MissionError("no mission items after the header" + (" and the home line" if has_home else ""), path=path)
-    result = convert_items(items, path, None)
-    return Mission(
-        path=path,
-        waypoints=tuple(result.waypoints),
-        home=home,
-        name=Path(path).stem,
-        format="wpl",
-        takeoff_alt_m=result.takeoff_alt_m,
-        takeoff_alt_frame=result.takeoff_alt_frame,
-        end_action=result.end_action,
-        skipped=tuple(result.skipped),
-    )
+    return convert_items(items, path, None).mission(path, "wpl", home)
