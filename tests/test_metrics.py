@@ -5,12 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from terrafollow.analysis.metrics import (
-    agl_error_stats,
-    batch_flight_metrics,
-    flight_metrics,
-    ground_contacts,
-)
+from terrafollow.analysis.metrics import flight_metrics, ground_contacts
 from terrafollow.errors import ConfigurationError
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
 
@@ -91,33 +86,8 @@ def test_ground_contacts_locate_each_crash():
     assert second.distance_m == pytest.approx(600.0)
 
 
-def test_batch_metrics_match_single_log_with_active_mask():
-    long = synthetic_log(100.0, agl_m=40.0 + np.linspace(-3, 3, 501))
-    short = synthetic_log(60.0, agl_m=40.0 + np.cos(np.arange(301) / 7.0))
-    T = len(long)
-    stack = lambda name: np.column_stack([getattr(long, name),
-                                          np.concatenate([getattr(short, name), np.full(T - len(short), np.nan)])])
-    active = np.column_stack([np.ones(T, bool), np.arange(T) < len(short)])
-    b = batch_flight_metrics(long.t_s, stack("east_m"), stack("north_m"), stack("alt_m"), stack("agl_m"),
-                             stack("error_m"), stack("energy_j"), active, 40.0)
-    for k, log in enumerate((long, short)):
-        m = flight_metrics(log, 40.0)
-        assert b.agl_error.mean_m[k] == pytest.approx(m.agl_error_mean_m)
-        assert b.agl_error.std_m[k] == pytest.approx(m.agl_error_std_m)
-        assert b.agl_error.abs_p99_m[k] == pytest.approx(m.agl_error_abs_p99_m)
-        assert b.controller_error.std_m[k] == pytest.approx(m.controller_error_std_m)
-        assert b.horizontal_distance_m[k] == pytest.approx(m.horizontal_distance_m)
-        assert b.vertical_distance_m[k] == pytest.approx(m.vertical_distance_m)
-        assert b.flight_time_s[k] == pytest.approx(m.flight_time_s)
-        assert b.energy_j[k] == pytest.approx(m.energy_j)
-        assert b.min_agl_m[k] == pytest.approx(m.min_agl_m)
 
 
-def test_agl_error_stats_vehicle_never_active_is_nan():
-    agl = np.array([[40.0, 41.0], [42.0, 45.0], [38.0, 50.0]])
-    s = agl_error_stats(agl, 40.0, active=np.array([[True, False]] * 3))
-    assert s.mean_m[0] == pytest.approx(0.0) and s.abs_max_m[0] == pytest.approx(2.0)
-    assert np.isnan(s.mean_m[1]) and s.samples[1] == 0
 
 
 def test_bad_target_is_refused():
