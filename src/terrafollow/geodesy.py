@@ -19,7 +19,8 @@ from pyproj import CRS, Geod, Transformer
 from terrafollow.errors import ConfigurationError
 
 WGS84 = CRS.from_epsg(4326)
-_GEOD = Geod(ellps="WGS84")
+GEOD = Geod(ellps="WGS84")
+"""The WGS84 ellipsoid for geodesic problems (pyproj); one instance for the whole package."""
 
 
 def check_lat_lon(lat_deg: ArrayLike, lon_deg: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -74,7 +75,7 @@ class LocalFrame:
 
 def distance_m(lat1_deg: ArrayLike, lon1_deg: ArrayLike, lat2_deg: ArrayLike, lon2_deg: ArrayLike) -> NDArray[np.float64]:
     """Geodesic distance on the WGS84 ellipsoid between point pairs, metres."""
-    _, _, d = _GEOD.inv(np.asarray(lon1_deg, float), np.asarray(lat1_deg, float),
+    _, _, d = GEOD.inv(np.asarray(lon1_deg, float), np.asarray(lat1_deg, float),
                         np.asarray(lon2_deg, float), np.asarray(lat2_deg, float))
     return np.asarray(d, float)
 

@@ -17,14 +17,13 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
-from pyproj import Geod
 
 from terrafollow.errors import ConfigurationError
+from terrafollow.geodesy import GEOD
 
 if TYPE_CHECKING:
     from terrafollow.mission import Mission
 
-GEOD = Geod(ellps="WGS84")
 
 
 @dataclass(frozen=True)

@@ -58,8 +58,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.analysis.profile import GEOD, RouteSamples, datum_name, sample_route
+from terrafollow.analysis.profile import RouteSamples, datum_name, sample_route
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
+from terrafollow.geodesy import GEOD
 from terrafollow.mission import AltitudeFrame
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams

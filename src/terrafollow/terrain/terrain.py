@@ -32,16 +32,15 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pyproj import CRS, Geod, Transformer
+from pyproj import CRS, Transformer
 
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError, VerticalDatumError
-from terrafollow.geodesy import WGS84, LocalFrame, check_lat_lon
+from terrafollow.geodesy import GEOD, WGS84, LocalFrame, check_lat_lon
 from terrafollow.terrain.cache import BlockCache
 from terrafollow.terrain.datum import VerticalDatum
 from terrafollow.terrain.mosaic import OK, OUTSIDE, VOID, Grid
 from terrafollow.terrain.tile import Tile, crs_label, open_dataset
 
-_GEOD = Geod(ellps="WGS84")
 _FRAME_CACHE_SIZE = 32
 
 
@@ -327,8 +326,8 @@ class Terrain:
         la, lo = lat.ravel(), lon.ravel()
         n = la.size
         step_m = 1.0
-        lon_e, lat_e, _ = _GEOD.fwd(lo, la, np.full(n, 90.0), np.full(n, step_m))
-        lon_n, lat_n, _ = _GEOD.fwd(lo, la, np.zeros(n), np.full(n, step_m))
+        lon_e, lat_e, _ = GEOD.fwd(lo, la, np.full(n, 90.0), np.full(n, step_m))
+        lon_n, lat_n, _ = GEOD.fwd(lo, la, np.zeros(n), np.full(n, step_m))
         h = np.full(n, np.nan)
         status = np.full(n, OUTSIDE, np.int8)
         todo = np.arange(n)

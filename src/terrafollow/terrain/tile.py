@@ -15,15 +15,15 @@ import numpy as np
 import rasterio
 import rasterio.errors
 from numpy.typing import NDArray
-from pyproj import CRS, Geod
+from pyproj import CRS
 from rasterio.windows import Window
 
 from terrafollow.errors import CRSError, DEMOpenError, VerticalDatumError
+from terrafollow.geodesy import GEOD
 from terrafollow.terrain.cache import BlockCache
 from terrafollow.terrain.datum import VerticalDatum, datum_from_crs
 from terrafollow.terrain.smoothing import kernel_radius_cells, smooth_window
 
-_GEOD = Geod(ellps="WGS84")
 _TARGET_BLOCK_CELLS = 512
 # GDAL keeps its own block cache (default 5 % of RAM); reads run with this cap so memory stays
 # bounded by ``cache_bytes`` plus this.
@@ -150,8 +150,8 @@ class Tile:
         if self.crs.is_geographic:
             lon_c, lat_c = self.transform @ (self.width / 2, self.height / 2)
             lat_c = max(-89.0, min(89.0, lat_c))
-            _, _, dx = _GEOD.inv(lon_c, lat_c, lon_c + dx_units, lat_c)
-            _, _, dy = _GEOD.inv(lon_c, lat_c - dy_units / 2, lon_c, lat_c + dy_units / 2)
+            _, _, dx = GEOD.inv(lon_c, lat_c, lon_c + dx_units, lat_c)
+            _, _, dy = GEOD.inv(lon_c, lat_c - dy_units / 2, lon_c, lat_c + dy_units / 2)
             return float(dx), float(dy)
         unit = self.crs.axis_info[0].unit_conversion_factor or 1.0
         return dx_units * unit, dy_units * unit
