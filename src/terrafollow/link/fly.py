@@ -639,9 +639,8 @@ class _Flight:
 
     def _control_loop(self) -> None:
         cfg, s = self.config, self.session
-        ground_fn = lambda e, n: self.terrain.heights_local_m(self.frame, e, n, with_mask=True)  # noqa: E731
         ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
-                                          ground_fn, n=1)
+                                          self.terrain.local_ground(self.frame), n=1)
         period = self.controller_params.period_s
         t0 = s.now()
         tick = 0

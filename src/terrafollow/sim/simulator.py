@@ -89,13 +89,6 @@ class BatchResult:
         return FlightLog(lat_deg=np.atleast_1d(lat), lon_deg=np.atleast_1d(lon), **data)
 
 
-def terrain_ground(terrain: Terrain, frame: LocalFrame):
-    """Ground function for the controller: DEM heights at local points, (heights, valid)."""
-    def ground(east_m: NDArray[np.float64], north_m: NDArray[np.float64]):
-        return terrain.heights_local_m(frame, east_m, north_m, with_mask=True)
-    return ground
-
-
 def constant_ground(height_m: float):
     """Ground function of a plain autopilot: the take-off ground height everywhere (no adjustment)."""
     def ground(east_m: NDArray[np.float64], north_m: NDArray[np.float64]):
@@ -167,7 +160,7 @@ def simulate_batch(
         raise SimulationError(f"{mission.path}: first waypoint: {exc}") from None
     _check_route_coverage(terrain, mission, route, frame)
     if adjust:
-        ctrl = TerrainFollowingController(params, route, terrain_ground(terrain, frame), n=n)
+        ctrl = TerrainFollowingController(params, route, terrain.local_ground(frame), n=n)
     else:
         ctrl = TerrainFollowingController(replace(params, kp=0.0, kd=0.0), route, constant_ground(home_ground_m), n=n)
     target_agl = np.broadcast_to(np.asarray(params.target_agl_m, float), (n,))

@@ -23,9 +23,10 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -281,6 +282,10 @@ class Terrain:
         else:
             self._frame_tr.move_to_end(key)
         return trs
+
+    def local_ground(self, frame: LocalFrame) -> Callable[[ArrayLike, ArrayLike], Any]:
+        """``ground(east_m, north_m) -> (heights_m, valid)`` in ``frame``: the controller's ground function."""
+        return functools.partial(self.heights_local_m, frame, with_mask=True)
 
     def heights_local_m(self, frame: LocalFrame, east_m: ArrayLike, north_m: ArrayLike, with_mask: bool = False) -> Any:
         """As :meth:`heights_m` for points given in metres east/north of ``frame``'s origin (the simulator's path)."""
