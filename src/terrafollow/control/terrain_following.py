@@ -36,8 +36,8 @@ knows nothing about MAVLink or the simulator: positions come in a local east/nor
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -75,6 +75,7 @@ class ControllerParams:
     corner_error_m : allowed excursion from the route at a turn, m; sets the corner speed.
     """
 
+    name: ClassVar[str] = "paper"
     target_agl_m: ArrayLike = 40.0
     kp: ArrayLike = PAPER_KP
     kd: ArrayLike = PAPER_KD
@@ -105,6 +106,15 @@ class ControllerParams:
         if self.cross_track_gain_per_s < 0 or self.approach_accel_mps2 < 0 or not self.corner_error_m > 0:
             raise ConfigurationError("controller cross_track_gain_per_s and approach_accel_mps2 must be >= 0, "
                                      "corner_error_m > 0")
+
+    def build(self, route: Route, ground: GroundFunction, n: int = 1, *, vehicle: Any = None,
+              cell_m: float | None = None) -> TerrainFollowingController:
+        """The paper's controller for ``n`` vehicles (it needs neither the vehicle nor the DEM cell size)."""
+        return TerrainFollowingController(self, route, ground, n)
+
+    def hold_altitude(self) -> ControllerParams:
+        """The plain autopilot of a "without adjustment" flight: same horizontal behaviour, no vertical law."""
+        return replace(self, kp=0.0, kd=0.0)
 
 
 @dataclass(frozen=True)

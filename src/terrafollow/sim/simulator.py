@@ -11,13 +11,13 @@ wanted AGL above the first waypoint.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.control import ControllerParams, Observation, Route, TerrainFollowingController
+from terrafollow.control import ControllerParams, ControllerSpec, Observation, Route
 from terrafollow.errors import TerrafollowError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
@@ -115,7 +115,7 @@ def _check_route_coverage(terrain: Terrain, mission: Mission, route: Route, fram
             f"(lat {float(lat):.6f}, lon {float(lon):.6f}); run `terrafollow check` for the whole verdict")
 
 
-def default_max_time_s(route: Route, params: ControllerParams) -> float:
+def default_max_time_s(route: Route, params: ControllerSpec) -> float:
     """A generous time limit: the route at a tenth of the commanded speed, plus 5 minutes."""
     speed = float(np.min(np.asarray(params.max_v_hor_mps, float)))
     return 300.0 + 10.0 * route.length_m / max(speed, 0.5)
@@ -124,7 +124,7 @@ def default_max_time_s(route: Route, params: ControllerParams) -> float:
 def simulate_batch(
     terrain: Terrain,
     mission: Mission,
-    params: ControllerParams,
+    params: ControllerSpec,
     vehicle: VehicleParams | None = None,
     *,
     n: int = 1,
@@ -139,7 +139,8 @@ def simulate_batch(
     Parameters
     ----------
     terrain, mission : the DEM and the route (navigation waypoints in order).
-    params : controller parameters; array-valued fields give each vehicle its own value (N,).
+    params : controller parameters (the paper's ``ControllerParams``, the preview's ``PreviewParams``, any
+        :class:`~terrafollow.control.ControllerSpec`); array-valued fields give each vehicle its own value (N,).
     vehicle : vehicle model parameters (default: the calibrated ArduCopter quad).
     n : number of vehicles, N.
     adjust : False flies a plain autopilot holding the take-off altitude (the paper's
@@ -160,9 +161,9 @@ def simulate_batch(
         raise SimulationError(f"{mission.path}: first waypoint: {exc}") from None
     _check_route_coverage(terrain, mission, route, frame)
     if adjust:
-        ctrl = TerrainFollowingController(params, route, terrain.local_ground(frame), n=n)
+        ctrl = params.build(route, terrain.local_ground(frame), n, vehicle=vehicle, cell_m=terrain.cell_size_m)
     else:
-        ctrl = TerrainFollowingController(replace(params, kp=0.0, kd=0.0), route, constant_ground(home_ground_m), n=n)
+        ctrl = params.hold_altitude().build(route, constant_ground(home_ground_m), n)
     target_agl = np.broadcast_to(np.asarray(params.target_agl_m, float), (n,))
     start = np.zeros((n, 3))
     start[:, 2] = home_ground_m + target_agl
@@ -244,14 +245,14 @@ class SimulationResult:
     frame: LocalFrame
 
 
-def simulate(terrain: Terrain, mission: Mission, params: ControllerParams | None = None,
+def simulate(terrain: Terrain, mission: Mission, params: ControllerSpec | None = None,
              vehicle: VehicleParams | None = None, *, adjust: bool = True, max_time_s: float | None = None,
              seed: int | None = 0, progress: bool = False) -> SimulationResult:
     """Fly ``mission`` with one vehicle; see :func:`simulate_batch` for the parameters."""
     params = params or ControllerParams()
-    for name in ("target_agl_m", "kp", "kd", "look_ahead_m", "max_v_ver_mps", "max_v_hor_mps"):
-        if np.ndim(getattr(params, name)) != 0:
-            raise SimulationError(f"simulate flies one vehicle: {name} must be a scalar (use simulate_batch)")
+    for f in fields(params):
+        if np.ndim(getattr(params, f.name)) != 0:
+            raise SimulationError(f"simulate flies one vehicle: {f.name} must be a scalar (use simulate_batch)")
     result = simulate_batch(terrain, mission, params, vehicle, n=1, adjust=adjust, max_time_s=max_time_s,
                             seed=seed, record=True, progress=progress)
     return SimulationResult(log=result.log(0), summary=result.summary,

@@ -169,6 +169,11 @@ class Terrain:
         return tuple(t.name for t in self._tiles)
 
     @property
+    def cell_size_m(self) -> float:
+        """Largest cell side of any file, metres at the raster centre: how coarse the ground is known."""
+        return float(max(max(t.cell_size_m) for t in self._tiles))
+
+    @property
     def cache_nbytes(self) -> int:
         """Bytes currently held by the block cache."""
         return self._cache.nbytes

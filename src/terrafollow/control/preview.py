@@ -1,0 +1,420 @@
+"""A preview terrain follower: it plans over the DEM ahead instead of reacting to one point.
+
+The paper's controller (``terrain_following``) sees the ground at one point a few metres ahead and
+stops horizontally while its vertical command saturates. The route is known, so this controller
+reads the whole ground profile along it once (:class:`~terrafollow.control.route_profile.RouteProfile`)
+and, every control period:
+
+1. **Height plan** (fixed by the route, computed once): the wanted height ``r = ground + AGL``
+   smoothed over ``smoothing_m`` (a moving average: a kink of slope change ``D`` becomes a bend of
+   curvature ``D / smoothing_m``), lifted where needed above a smooth floor that never goes below the
+   clearance envelope plus ``floor_fraction * AGL`` (the envelope is the highest ground within half a
+   DEM cell along and across the route: the cell resolution leaves the ground between centres unknown).
+2. **Speed caps** (once): at every sample the horizontal speed at which the plan's climb or descent
+   stays within ``climb_fraction * max_v_ver_mps`` (``v <= v_up / slope``), its vertical acceleration
+   within ``accel_z_mps2`` (``h'' v^2 <= a_z``), the lean-limited speed of the vehicle at the planned
+   altitude, the corner and final-waypoint speeds, and zero a stand-off before the first sample
+   without valid terrain.
+3. **Speed profile** (every period, over a horizon sized from the stopping distance from the
+   highest cap): a backward pass (deceleration ``decel_hor_mps2``) and a forward pass from the
+   current speed (acceleration ``accel_hor_mps2``), the classic velocity planner, both as cumulative
+   minima (``v_k^2 = min_j (cap_j^2 + 2 a |s_j - s_k|)``), so a period is array slicing and two
+   ``minimum.accumulate``. The command is the planned speed ``speed_lead_s`` ahead: the vehicle
+   slows smoothly before a steep stretch and accelerates back after it.
+4. **Tracking**: climb rate = feed-forward (the plan's slope ``ff_lead_s`` ahead times the current
+   ground speed) + ``kp`` x (planned height where the sensed altitude belongs, ``sensing_lag_s``
+   back, minus the sensed altitude), clamped to ``max_v_ver_mps``.
+
+Waypoint sequencing and steering (leg following, corner speeds) are the paper controller's, which
+this class extends. Safe degradation: no terrain ahead -> the speed caps stop the vehicle before it
+and the vertical command never descends while missing terrain lies within the horizon.
+
+Batched over N vehicles like the paper's controller; the parameters marked (N,) may be per-vehicle
+arrays (one plan is computed per distinct combination), so a tuning grid is one object. The ground
+speed is estimated from successive positions blended with the speed commanded (the observation
+carries no velocity).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from terrafollow.control.pd import PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S
+from terrafollow.control.route_profile import RouteProfile
+from terrafollow.control.terrain_following import (
+    Command,
+    ControllerParams,
+    GroundFunction,
+    Observation,
+    Route,
+    Steering,
+    TerrainFollowingController,
+    _corner_speed2,
+)
+from terrafollow.errors import ConfigurationError
+
+_PER_VEHICLE = ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fraction", "accel_z_mps2", "smoothing_m",
+                "floor_fraction", "kp", "ff_lead_s", "sensing_lag_s")
+_PLAN_KEYS = ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fraction", "accel_z_mps2", "smoothing_m",
+              "floor_fraction")
+DEFAULT_CELL_M = 30.0
+"""DEM cell size assumed for the clearance envelope when neither the caller nor the parameters give one, m."""
+
+
+@dataclass(frozen=True)
+class PreviewParams:
+    """Parameters of the preview controller (SI units); (N,) marks fields that may be per-vehicle arrays.
+
+    Attributes
+    ----------
+    target_agl_m (N,) : wanted height above the DEM ground, m.
+    max_v_ver_mps (N,) : vertical command clamp, m/s (the paper's 5).
+    max_v_hor_mps (N,) : horizontal speed limit, m/s; the vehicle's lean-limited speed also caps it.
+    period_s : control period, s.
+    climb_fraction (N,) : share of ``max_v_ver_mps`` the plan may demand (the rest is feedback margin).
+    accel_z_mps2 (N,) : vertical acceleration the plan may demand, m/s^2 (ArduCopter's WPNAV_ACCEL_Z is 1).
+    smoothing_m (N,) : width of the moving average of the wanted height, m: the preview length.
+    floor_fraction (N,) : the plan stays above the DEM ground plus this share of the wanted AGL.
+    dem_cell_m : DEM cell size for the clearance envelope, m (None: the DEM's own, 30 m if unknown).
+    envelope_margin_m : the plan also stays this far above the clearance envelope, m.
+    lateral_margin_m : the envelope also covers this far either side of the route (position error), m.
+    accel_hor_mps2, decel_hor_mps2 : horizontal acceleration and braking the speed plan uses, m/s^2.
+    speed_fraction : share of the lean-limited speed planned (below 1 leaves lean for steering).
+    step_m : route profile sample spacing, m.
+    kp (N,) : feedback gain on the height error, (m/s)/m.
+    ff_lead_s (N,) : the feed-forward takes the plan's slope this far ahead (vehicle response lag), s.
+    sensing_lag_s (N,) : delay of the sensed altitude: the error compares it with the plan this far back, s.
+    speed_lead_s : the speed command is the plan this far ahead, s.
+    acceptance_radius_m, steering, cross_track_gain_per_s, approach_accel_mps2, corner_error_m :
+        waypoint sequencing and steering, as :class:`~terrafollow.control.ControllerParams`.
+    """
+
+    name: ClassVar[str] = "preview"
+    target_agl_m: ArrayLike = 40.0
+    max_v_ver_mps: ArrayLike = PAPER_MAX_V_VER_MPS
+    max_v_hor_mps: ArrayLike = 15.0
+    period_s: float = PAPER_PERIOD_S
+    climb_fraction: ArrayLike = 0.8
+    accel_z_mps2: ArrayLike = 0.8
+    smoothing_m: ArrayLike = 60.0
+    floor_fraction: ArrayLike = 0.8
+    dem_cell_m: float | None = None
+    envelope_margin_m: float = 0.0
+    lateral_margin_m: float = 3.0
+    accel_hor_mps2: float = 2.0
+    decel_hor_mps2: float = 1.0
+    speed_fraction: float = 1.0
+    step_m: float = 5.0
+    kp: ArrayLike = 0.8
+    ff_lead_s: ArrayLike = 0.4
+    sensing_lag_s: ArrayLike = 0.4
+    speed_lead_s: float = 0.6
+    acceptance_radius_m: float = 2.0
+    steering: Steering = "leg"
+    cross_track_gain_per_s: float = 0.2
+    approach_accel_mps2: float = 1.5
+    corner_error_m: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in _PER_VEHICLE:
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.ndim > 1 or not np.all(np.isfinite(value)) or np.any(value < 0):
+                raise ConfigurationError(f"preview controller {name} must be finite, >= 0 and scalar or (N,), "
+                                         f"got {value!r}")
+        for name in ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fraction", "accel_z_mps2"):
+            if np.any(np.asarray(getattr(self, name), float) <= 0):
+                raise ConfigurationError(f"preview controller {name} must be > 0")
+        if np.any(np.asarray(self.climb_fraction, float) > 1) or np.any(np.asarray(self.floor_fraction, float) > 1):
+            raise ConfigurationError("preview controller climb_fraction and floor_fraction must be <= 1")
+        for name in ("envelope_margin_m", "lateral_margin_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"preview controller {name} must be >= 0, got {value!r}")
+        for name in ("period_s", "accel_hor_mps2", "decel_hor_mps2", "speed_fraction", "step_m",
+                     "acceptance_radius_m", "corner_error_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigurationError(f"preview controller {name} must be > 0, got {value!r}")
+        if self.speed_fraction > 1:
+            raise ConfigurationError(f"preview controller speed_fraction must be <= 1, got {self.speed_fraction!r}")
+        if self.dem_cell_m is not None and not (math.isfinite(self.dem_cell_m) and self.dem_cell_m >= 0):
+            raise ConfigurationError(f"preview controller dem_cell_m must be >= 0, got {self.dem_cell_m!r}")
+        if self.steering not in ("waypoint", "leg"):
+            raise ConfigurationError(f"controller steering must be 'waypoint' or 'leg', got {self.steering!r}")
+        if self.speed_lead_s < 0 or self.cross_track_gain_per_s < 0 or self.approach_accel_mps2 < 0:
+            raise ConfigurationError("preview controller speed_lead_s, cross_track_gain_per_s and "
+                                     "approach_accel_mps2 must be >= 0")
+
+    def build(self, route: Route, ground: GroundFunction, n: int = 1, *, vehicle: Any = None,
+              cell_m: float | None = None) -> PreviewController:
+        return PreviewController(self, route, ground, n, vehicle=vehicle, cell_m=cell_m)
+
+    def hold_altitude(self) -> ControllerParams:
+        """The plain autopilot of a "without adjustment" flight: this one's horizontal behaviour, no vertical law."""
+        return self.sequencing()
+
+    def sequencing(self) -> ControllerParams:
+        """The paper-controller parameters of this one's waypoint sequencing and steering (no vertical law)."""
+        return ControllerParams(target_agl_m=self.target_agl_m, kp=0.0, kd=0.0, look_ahead_m=0.0,
+                                max_v_ver_mps=self.max_v_ver_mps, max_v_hor_mps=self.max_v_hor_mps,
+                                period_s=self.period_s, stop_fraction=1.0, acceptance_radius_m=self.acceptance_radius_m,
+                                steering=self.steering, cross_track_gain_per_s=self.cross_track_gain_per_s,
+                                approach_accel_mps2=self.approach_accel_mps2, corner_error_m=self.corner_error_m)
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    """The whole route as the controller plans it from a hover at the start; arrays (K,).
+
+    ``height_m`` planned altitude (DEM datum), ``speed_mps`` planned horizontal speed, ``time_s``
+    planned time of arrival, ``clearance_m`` planned height above the clearance envelope,
+    ``cap_mps`` the speed cap before the acceleration passes, ``climb_mps`` the planned climb rate,
+    ``floor_m`` the floor the plan keeps above (ground plus the floor share of the AGL, or the envelope).
+    """
+
+    distance_m: NDArray[np.float64]
+    ground_m: NDArray[np.float64]
+    envelope_m: NDArray[np.float64]
+    height_m: NDArray[np.float64]
+    speed_mps: NDArray[np.float64]
+    cap_mps: NDArray[np.float64]
+    climb_mps: NDArray[np.float64]
+    time_s: NDArray[np.float64]
+    clearance_m: NDArray[np.float64]
+
+    @property
+    def flight_time_s(self) -> float:
+        return float(self.time_s[-1])
+
+
+def _box(x: NDArray[np.float64], size: int) -> NDArray[np.float64]:
+    from scipy.ndimage import uniform_filter1d
+
+    return uniform_filter1d(x, size=size, mode="nearest") if size > 1 else x
+
+
+def _fill_invalid(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Invalid samples take the nearest valid sample's value (the plan needs a height everywhere)."""
+    if valid.all() or not valid.any():
+        return np.where(valid, x, 0.0) if not valid.any() else x
+    idx = np.arange(x.size)
+    good = np.flatnonzero(valid)
+    nearest = good[np.clip(np.searchsorted(good, idx), 0, good.size - 1)]
+    before = good[np.clip(np.searchsorted(good, idx) - 1, 0, good.size - 1)]
+    pick = np.where(np.abs(before - idx) < np.abs(nearest - idx), before, nearest)
+    return x[pick]
+
+
+def accel_passes(cap2_mps2: NDArray[np.float64], distance_m: NDArray[np.float64], accel_mps2: float,
+                 decel_mps2: float, v0_mps2: NDArray[np.float64] | float | None = None) -> NDArray[np.float64]:
+    """Squared speeds (..., K) under the squared caps with bounded braking and acceleration along distance.
+
+    Backward: ``v_k^2 <= cap_j^2 + 2 decel (s_j - s_k)`` for all j >= k; forward from ``v0^2`` at the
+    first sample (None: no start condition): ``v_k^2 <= v_j^2 + 2 accel (s_k - s_j)`` for j <= k. Both
+    are cumulative minima along the last axis.
+    """
+    q = cap2_mps2 + 2.0 * decel_mps2 * distance_m
+    back = np.flip(np.minimum.accumulate(np.flip(q, -1), axis=-1), -1) - 2.0 * decel_mps2 * distance_m
+    fwd = np.minimum.accumulate(back - 2.0 * accel_mps2 * distance_m, axis=-1) + 2.0 * accel_mps2 * distance_m
+    if v0_mps2 is not None:
+        start = np.asarray(v0_mps2, float)[..., None] + 2.0 * accel_mps2 * np.maximum(
+            distance_m - distance_m[..., :1], 0.0)
+        fwd = np.minimum(fwd, start)
+    return np.maximum(fwd, 0.0)
+
+
+class PreviewController(TerrainFollowingController):
+    """The preview controller for N vehicles sharing one route; see the module docstring.
+
+    Parameters
+    ----------
+    params : PreviewParams
+    route : Route
+    ground : GroundFunction
+        Terrain height at local points, DEM datum; read once, for the whole route, at construction.
+    n : int
+        Number of vehicles, N.
+    vehicle : VehicleParams, optional
+        Gives the lean-limited speed at each planned altitude (default: ``VehicleParams()``).
+    cell_m : float, optional
+        DEM cell size, m; half of it is the clearance-envelope radius unless the parameters set one.
+    """
+
+    _SPEED_BLEND = 0.2  # weight of the position-derived speed in the ground-speed estimate
+
+    def __init__(self, params: PreviewParams, route: Route, ground: GroundFunction, n: int = 1, *,
+                 vehicle: Any = None, cell_m: float | None = None) -> None:
+        from terrafollow.vehicle import VehicleParams
+
+        super().__init__(params.sequencing(), route, ground, n)
+        self.preview = params
+        self.vehicle = vehicle if vehicle is not None else VehicleParams()
+        for name in _PER_VEHICLE:
+            size = np.size(getattr(params, name))
+            if np.ndim(getattr(params, name)) and size not in (1, self.n):
+                raise ConfigurationError(f"preview controller {name} has {size} values for {self.n} vehicles")
+        cell = params.dem_cell_m if params.dem_cell_m is not None else (cell_m or DEFAULT_CELL_M)
+        self.profile = RouteProfile.sample(route, ground, params.step_m, cell, params.lateral_margin_m)
+        per = {name: np.broadcast_to(np.asarray(getattr(params, name), float), (self.n,)) for name in _PER_VEHICLE}
+        self._kp, self._ff_lead, self._lag = per["kp"], per["ff_lead_s"], per["sensing_lag_s"]
+        self._vmax_ver_n = per["max_v_ver_mps"]
+        keys = np.column_stack([per[k] for k in _PLAN_KEYS])
+        unique, self._cfg = np.unique(keys, axis=0, return_inverse=True)
+        self._cfg = self._cfg.reshape(-1)
+        plans = [self._plan_config(dict(zip(_PLAN_KEYS, row))) for row in unique]
+        self._height = np.stack([p[0] for p in plans])      # (C, K)
+        self._slope = np.stack([p[1] for p in plans])       # (C, K) dh/ds
+        self._cap = np.stack([p[2] for p in plans])         # (C, K) m/s
+        self._floor = np.stack([p[3] for p in plans])       # (C, K) raw floor: envelope + floor share of AGL
+        d = self.profile
+        v_top = float(np.max(self._cap)) if self._cap.size else 0.0
+        reach = v_top * v_top / (2.0 * params.decel_hor_mps2) + v_top * (params.speed_lead_s + 2 * params.period_s)
+        self.horizon_m = reach + 2.0 * d.step_m
+        self._h = int(math.ceil(self.horizon_m / d.step_m)) + 2
+        self._offsets = np.arange(self._h)
+        self._cum = d.waypoint_distance_m
+
+    # ----------------------------------------------------------------------------------- planning
+    def _plan_config(self, c: dict[str, float]) -> tuple[NDArray[np.float64], ...]:
+        from scipy.ndimage import maximum_filter1d
+
+        from terrafollow.vehicle import max_level_speed_mps
+
+        p, d = self.preview, self.profile
+        ds = d.step_m
+        ground = _fill_invalid(d.ground_m, d.valid)
+        envelope = _fill_invalid(d.envelope_m, d.valid)
+        size = max(1, int(round(c["smoothing_m"] / ds)) | 1)
+        wanted = _box(ground + c["target_agl_m"], size)
+        floor = np.maximum(ground + c["floor_fraction"] * c["target_agl_m"], envelope + p.envelope_margin_m)
+        smooth_floor = _box(floor, size)
+        # a moving average cuts below a crest: lift it by the deficit, spread so that it stays >= the floor
+        deficit = np.maximum(floor - smooth_floor, 0.0)
+        smooth_floor = smooth_floor + _box(maximum_filter1d(deficit, size=size, mode="nearest"), size)
+        height = np.maximum(wanted, smooth_floor)
+        slope = np.gradient(height, d.distance_m) if height.size > 1 else np.zeros(1)
+        curvature = np.abs(np.gradient(slope, d.distance_m)) if height.size > 1 else np.zeros(1)
+        curvature = maximum_filter1d(curvature, size=3, mode="nearest")
+        v_climb = c["climb_fraction"] * c["max_v_ver_mps"]
+        with np.errstate(divide="ignore"):
+            cap = np.minimum.reduce([
+                np.full(height.size, c["max_v_hor_mps"]),
+                p.speed_fraction * np.asarray(max_level_speed_mps(self.vehicle, height), float),
+                np.where(slope > 0, v_climb / np.abs(slope), np.inf),
+                np.where(slope < 0, v_climb / np.abs(slope), np.inf),
+                np.where(curvature > 0, np.sqrt(c["accel_z_mps2"] / curvature), np.inf),
+            ])
+        corner = np.sqrt(_corner_speed2(self.route, self.params))
+        at_wp = np.clip(np.searchsorted(d.distance_m, d.waypoint_distance_m), 0, height.size - 1)
+        np.minimum.at(cap, at_wp, corner)
+        bad = d.first_invalid_m
+        if math.isfinite(bad):
+            standoff = 0.5 * d.cell_m + p.acceptance_radius_m + 2 * ds
+            cap[d.distance_m >= bad - standoff] = 0.0
+        return height, slope, cap, floor
+
+    def plan(self, i: int = 0) -> RoutePlan:
+        """Vehicle ``i``'s whole-route plan from a hover at the first waypoint (what ``check`` reports)."""
+        d, p = self.profile, self.preview
+        c = int(self._cfg[i])
+        v2 = accel_passes(self._cap[c] ** 2, d.distance_m, p.accel_hor_mps2, p.decel_hor_mps2, 0.0)
+        speed = np.sqrt(v2)
+        mean = 0.5 * (speed[1:] + speed[:-1])
+        dt = np.where(mean > 0, np.diff(d.distance_m) / np.maximum(mean, 1e-9), np.inf)
+        time = np.concatenate(([0.0], np.cumsum(dt)))
+        return RoutePlan(distance_m=d.distance_m, ground_m=d.ground_m, envelope_m=d.envelope_m,
+                         height_m=self._height[c], speed_mps=speed, cap_mps=self._cap[c],
+                         climb_mps=self._slope[c] * speed, time_s=time, clearance_m=self._height[c] - d.envelope_m)
+
+    # ----------------------------------------------------------------------------------- control
+    def reset(self) -> None:
+        super().reset()
+        self._s_prev: NDArray[np.float64] | None = None
+        self._v_est = np.zeros(self.n)
+        self._v_cmd = np.zeros(self.n)
+
+    def _along(self, east: NDArray[np.float64], north: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Distance along the route of each vehicle's projection on its current leg, m."""
+        legs = self._leg_len.shape[0]
+        if legs == 0:
+            return np.zeros(self.n)
+        leg = np.clip(self._target - 1, 0, legs - 1)
+        proj = (east - self._wp_e[leg]) * self._unit_e[leg] + (north - self._wp_n[leg]) * self._unit_n[leg]
+        s = self._cum[leg] + np.clip(proj, 0.0, self._leg_len[leg])
+        return np.where(self._complete, self._cum[-1], s)
+
+    def _at(self, table: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Linear interpolation of each vehicle's plan row ``table[cfg]`` at distances ``s`` (N,)."""
+        d = self.profile
+        x = np.clip(s / d.step_m, 0.0, d.distance_m.size - 1.0)
+        k = np.minimum(x.astype(np.int64), d.distance_m.size - 2) if d.distance_m.size > 1 else np.zeros(self.n, int)
+        if d.distance_m.size == 1:
+            return table[self._cfg, 0]
+        w = np.clip((s - d.distance_m[k]) / np.maximum(d.distance_m[k + 1] - d.distance_m[k], 1e-9), 0.0, 1.0)
+        return table[self._cfg, k] * (1.0 - w) + table[self._cfg, k + 1] * w
+
+    def step(self, obs: Observation) -> Command:
+        """One control period: observation (arrays (N,)) -> command (arrays (N,))."""
+        p, d = self.preview, self.profile
+        period = p.period_s
+        east, north, alt = (self._vector(v) for v in (obs.east_m, obs.north_m, obs.alt_m))
+        self._advance_waypoints(east, north)
+        s = self._along(east, north)
+        if self._s_prev is None:
+            v_est = np.zeros(self.n)
+        else:
+            pred = self._v_est + np.clip(self._v_cmd - self._v_est, -p.decel_hor_mps2 * period,
+                                         p.accel_hor_mps2 * period)
+            measured = (s - self._s_prev) / period
+            v_est = np.maximum(pred + self._SPEED_BLEND * (measured - pred), 0.0)
+        self._s_prev, self._v_est = s, v_est
+
+        # speed profile over the horizon: backward and forward passes from the current speed
+        k_last = d.distance_m.size - 1
+        idx = np.minimum((s // d.step_m).astype(np.int64)[:, None] + self._offsets, k_last)     # (N, H)
+        dist = d.distance_m[idx]
+        v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, dist, p.accel_hor_mps2, p.decel_hor_mps2,
+                          v_est * v_est)
+        q = (s + v_est * p.speed_lead_s - dist[:, 0]) / d.step_m
+        j = np.clip(q.astype(np.int64), 0, self._h - 2)
+        w = np.clip(q - j, 0.0, 1.0)
+        rows = np.arange(self.n)
+        v_plan = np.sqrt(v2[rows, j] * (1.0 - w) + v2[rows, j + 1] * w)
+
+        # horizontal: the paper's steering direction at the planned speed
+        t = self._target
+        de, dn = self._wp_e[t] - east, self._wp_n[t] - north
+        dist_wp = np.hypot(de, dn)
+        cross, ue, un = self._cross_track(east, north)
+        v_e, v_n = self._horizontal(de, dn, dist_wp, cross, ue, un)
+        norm = np.hypot(v_e, v_n)
+        speed = np.minimum(v_plan, norm)
+        ahead_valid = d.valid[idx].all(axis=1)
+        valid_here = d.valid[np.minimum(np.rint(s / d.step_m).astype(np.int64), k_last)] & np.isfinite(alt)
+        move = ~self._complete & valid_here
+        scale = np.where(norm > 0, speed / np.maximum(norm, 1e-12), 0.0) * move
+        v_e, v_n = v_e * scale, v_n * scale
+        self._v_cmd = speed * move
+
+        # vertical: feed-forward of the planned climb at the current speed plus feedback
+        reference = self._at(self._height, s)
+        behind = self._at(self._height, s - v_est * self._lag)
+        slope_ahead = self._at(self._slope, s + v_est * self._ff_lead)
+        feedback_error = behind - alt
+        v_up = np.clip(slope_ahead * v_est + self._kp * np.nan_to_num(feedback_error),
+                       -self._vmax_ver_n, self._vmax_ver_n)
+        no_descent = ~ahead_valid | ~valid_here | (alt < self._at(self._floor, s))
+        v_up = np.where(no_descent, np.maximum(v_up, 0.0), v_up)
+        look = np.minimum(s + v_est * self._ff_lead, d.distance_m[-1])
+        kl = np.minimum(np.rint(look / d.step_m).astype(np.int64), k_last)
+        return Command(
+            v_east_mps=v_e, v_north_mps=v_n, v_up_mps=v_up,
+            error_m=reference - alt, reference_m=reference, lookahead_east_m=d.east_m[kl], lookahead_north_m=d.north_m[kl],
+            waypoint_index=t.copy(), horizontal_stop=(speed < 0.05) & move, complete=self._complete.copy(),
+            terrain_valid=valid_here, cross_track_m=cross,
+        )
