@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
-from terrafollow.control import ControllerParams
+from terrafollow.control import CONTROLLERS, ControllerParams, ControllerSpec, controller_params as make_params
 from terrafollow.errors import ConfigurationError
 from terrafollow.mission import AltitudeFrame, Mission, load_mission
 from terrafollow.scenario import builtin_mission
@@ -27,19 +27,60 @@ def add_mission_arguments(parser: argparse.ArgumentParser, required: bool = Fals
 
 
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
-    d = ControllerParams()
+    from terrafollow.control.preview import PreviewParams
+
+    d, q = ControllerParams(), PreviewParams()
     g = parser.add_argument_group("controller (defaults: the paper's)")
+    g.add_argument("--controller", choices=CONTROLLERS, default="paper",
+                   help="'paper': PD on the ground at one look-ahead point with the horizontal stop rule (Wubben et al. "
+                        "2022); 'preview': plans height and speed over the DEM ahead (docs/controller.md) (%(default)s)")
+    g.add_argument("--controller-params", type=Path, metavar="C.json",
+                   help="the controller's parameters as a JSON object of its fields (e.g. the \"best\" of "
+                        "`tune auto --out`'s autotune.json); the options below override it")
     g.add_argument("--agl", type=float, metavar="M",
                    help=f"wanted height above ground, m (default: the mission's terrain-relative altitude, else {DEFAULT_AGL_M:g})")
-    g.add_argument("--look-ahead", type=float, default=d.look_ahead_m, metavar="M", help="look-ahead distance, m (%(default)s)")
-    g.add_argument("--kp", type=float, default=d.kp, help="proportional gain, (m/s)/m (%(default)s)")
-    g.add_argument("--kd", type=float, default=d.kd, help="derivative gain, (m/s)/(m/s) (%(default)s)")
     g.add_argument("--max-v-ver", type=float, default=d.max_v_ver_mps, metavar="MPS", help="vertical speed limit, m/s (%(default)s)")
     g.add_argument("--speed", type=float, default=d.max_v_hor_mps, metavar="MPS", help="horizontal speed, m/s (%(default)s)")
     g.add_argument("--acceptance-radius", type=float, default=d.acceptance_radius_m, metavar="M",
                    help="waypoint acceptance radius, m (%(default)s)")
-    g.add_argument("--steering", choices=("waypoint", "leg"), default=d.steering,
-                   help="'waypoint': toward the waypoint (paper eq. 5); 'leg': along the leg with cross-track correction (%(default)s)")
+    g.add_argument("--steering", choices=("waypoint", "leg"),
+                   help="'waypoint': toward the waypoint (paper eq. 5); 'leg': along the leg with cross-track correction "
+                        f"(default: {d.steering!r} for the paper's controller, {q.steering!r} for the preview)")
+    g.add_argument("--look-ahead", type=float, metavar="M", help=f"paper: look-ahead distance, m ({d.look_ahead_m:g})")
+    g.add_argument("--kp", type=float, help=f"paper: proportional gain, (m/s)/m ({d.kp:g})")
+    g.add_argument("--kd", type=float, help=f"paper: derivative gain, (m/s)/(m/s) ({d.kd:g})")
+    g.add_argument("--smoothing", type=float, metavar="M",
+                   help=f"preview: length over which the wanted height is averaged, m ({q.smoothing_m:g})")
+    g.add_argument("--floor-fraction", type=float, metavar="F",
+                   help=f"preview: never plan below the ground plus this share of the wanted AGL ({q.floor_fraction:g})")
+    g.add_argument("--climb-fraction", type=float, metavar="F",
+                   help=f"preview: share of --max-v-ver the plan may demand ({q.climb_fraction:g})")
+    g.add_argument("--feedback-gain", type=float, metavar="PER_S",
+                   help=f"preview: feedback on the height error, (m/s)/m ({q.kp:g})")
+
+
+_PAPER_ONLY = {"look_ahead": "look_ahead_m", "kp": "kp", "kd": "kd"}
+_PREVIEW_ONLY = {"smoothing": "smoothing_m", "floor_fraction": "floor_fraction", "climb_fraction": "climb_fraction",
+                 "feedback_gain": "kp"}
+
+
+def load_controller_values(path: Path | None, controller: str) -> dict:
+    """Fields of ``controller``'s parameters from a JSON object (``--controller-params``); None: none."""
+    if path is None:
+        return {}
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigurationError(f"{path}: cannot read controller parameters: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{path}: line {exc.lineno}: not JSON: {exc.msg}") from None
+    if isinstance(data, dict) and isinstance(data.get("best"), dict):
+        data = data["best"]
+    known = {f.name for f in fields(type(make_params(controller)))}
+    if not isinstance(data, dict) or set(data) - known:
+        extra = sorted(set(data) - known) if isinstance(data, dict) else data
+        raise ConfigurationError(f"{path}: not parameters of the {controller} controller: {extra!r}")
+    return data
 
 
 def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
@@ -92,10 +133,20 @@ def target_agl_m(args: argparse.Namespace, mission: Mission) -> float:
     return DEFAULT_AGL_M
 
 
-def controller_params(args: argparse.Namespace, agl_m: float) -> ControllerParams:
-    return ControllerParams(target_agl_m=agl_m, kp=args.kp, kd=args.kd, look_ahead_m=args.look_ahead,
-                            max_v_ver_mps=args.max_v_ver, max_v_hor_mps=args.speed,
-                            acceptance_radius_m=args.acceptance_radius, steering=args.steering)
+def controller_params(args: argparse.Namespace, agl_m: float) -> ControllerSpec:
+    """The ``--controller``'s parameters from the command line (``--controller-params`` file, then options)."""
+    name = getattr(args, "controller", "paper")
+    own, other = (_PAPER_ONLY, _PREVIEW_ONLY) if name == "paper" else (_PREVIEW_ONLY, _PAPER_ONLY)
+    given = [opt for opt in other if getattr(args, opt, None) is not None]
+    if given:
+        raise ConfigurationError(f"--{given[0].replace('_', '-')} is not an option of the {name} controller")
+    values = load_controller_values(getattr(args, "controller_params", None), name)
+    values.update(target_agl_m=agl_m, max_v_ver_mps=args.max_v_ver, max_v_hor_mps=args.speed,
+                  acceptance_radius_m=args.acceptance_radius)
+    if args.steering is not None:
+        values["steering"] = args.steering
+    values.update({field: getattr(args, opt) for opt, field in own.items() if getattr(args, opt, None) is not None})
+    return make_params(name, **values)
 
 
 def vehicle_params(args: argparse.Namespace) -> VehicleParams:
@@ -120,7 +171,7 @@ class FlightSetup:
 
     mission: Mission
     agl_m: float
-    params: ControllerParams
+    params: ControllerSpec
     vehicle: VehicleParams
 
 

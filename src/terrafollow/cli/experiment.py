@@ -4,6 +4,11 @@
 true AGL error) for each look-ahead distance, one batched simulation.
 ``adjustment``: Tables 2 and 4, horizontal and vertical distance, flight time and energy
 without adjustment (altitude held from take-off, as a plain autopilot) and with it.
+``bound``: the physical limit on the route (offline optimal control with full terrain knowledge
+under the vehicle's limits, CasADi/IPOPT; docs/bound.md): the Pareto front of AGL error (RMS, max)
+against flight time, as CSV and a figure.
+``controllers``: the paper's controller (its gains, and auto-tuned ones), the preview controller
+and the bound side by side on every mission (docs/controller.md): table, CSV, figures.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from terrafollow.analysis.experiments import (
 from terrafollow.analysis.figures import comparison_figure
 from terrafollow.analysis.metrics import ground_contacts
 from terrafollow.cli._options import add_flight_arguments, open_flight
+from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
 
 
@@ -54,6 +60,33 @@ def register(sub: argparse._SubParsersAction) -> None:
                            help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
         q.set_defaults(func=run)
 
+    q = kinds.add_parser("bound", help="Pareto front of AGL error vs flight time under the vehicle's limits")
+    add_flight_arguments(q)
+    q.add_argument("--points", type=int, default=6, help="points on the front (%(default)s)")
+    q.add_argument("--step-m", type=float, default=5.0, metavar="M", help="distance between samples, m (%(default)s)")
+    q.add_argument("--out", type=Path, default=Path("out/experiment-bound"), help="output folder (%(default)s)")
+    q.set_defaults(func=run_bound)
+
+    q = kinds.add_parser("controllers", help="paper, auto-tuned paper, preview and the bound on every mission")
+    src = q.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path, metavar="DIR",
+                     help="shared data folder: its missions and the tuning routes of `tune auto --data DIR`")
+    src.add_argument("--dem", nargs="+", metavar="PATH", help="one DEM (tiles of one mosaic) under every --mission")
+    q.add_argument("--mission", nargs="+", default=[], metavar="PATH", help="mission files over --dem")
+    q.add_argument("--agl", type=float, default=40.0, metavar="M", help="wanted height above ground (%(default)s m)")
+    q.add_argument("--per-dem", type=int, default=2, help="with --data: tuning routes per DEM (%(default)s, as tune auto)")
+    q.add_argument("--leg", type=float, default=500.0, metavar="M", help="with --data: tuning route legs (%(default)s)")
+    q.add_argument("--paper-tuned", type=Path, metavar="C.json",
+                   help="auto-tuned gains of the paper's controller (`tune auto --out`'s autotune.json)")
+    q.add_argument("--preview-params", type=Path, metavar="C.json",
+                   help="preview controller parameters (`tune auto --controller preview --out`'s autotune.json)")
+    q.add_argument("--vehicle", type=Path, metavar="V.json", help="vehicle model JSON (from `tune identify --out`)")
+    q.add_argument("--seed", type=int, default=0, help="sensor-noise seed (%(default)s)")
+    q.add_argument("--bound-step", type=float, default=5.0, metavar="M", help="bound sample spacing, m (%(default)s)")
+    q.add_argument("--no-figures", action="store_true", help="skip the per-mission figures")
+    q.add_argument("--out", type=Path, default=Path("out/experiment-controllers"), help="output folder (%(default)s)")
+    q.set_defaults(func=run_controllers)
+
 
 def run(args: argparse.Namespace) -> int:
     terrain, setup = open_flight(args)
@@ -63,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m")
         if args.experiment == "look-ahead":
+            if not isinstance(params, ControllerParams):
+                raise ConfigurationError("the look-ahead experiment sweeps the paper controller's look-ahead: "
+                                         "use --controller paper")
             if np.any(args.distances < 0):
                 raise ConfigurationError("look-ahead distances must be >= 0 m")
             rows = look_ahead_experiment(terrain, mission, args.distances, params, vehicle, seed=args.seed,
@@ -86,4 +122,76 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(tail)
     print(f"written: {csv_path}, {args.out / 'table.md'}")
+    return 0
+
+
+def run_bound(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.bound import BoundLimits, BoundProblem, pareto_front
+    from terrafollow.analysis.comparison import front_figure
+    from terrafollow.control import Route
+    from terrafollow.geodesy import LocalFrame
+
+    terrain, setup = open_flight(args)
+    mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
+    limits = BoundLimits.from_vehicle(vehicle, float(np.max(params.max_v_ver_mps)), float(np.max(params.max_v_hor_mps)))
+    with terrain:
+        frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
+        problem = BoundProblem.from_route(Route.from_mission(mission, frame), terrain.local_ground(frame), agl,
+                                          vehicle=vehicle, limits=limits, step_m=args.step_m)
+    print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m; {problem.distance_m.size} samples "
+          f"{args.step_m:g} m apart; limits {limits}")
+    front = pareto_front(problem, args.points)
+    args.out.mkdir(parents=True, exist_ok=True)
+    lines = ["flight_time_s,agl_error_rms_m,agl_error_max_abs_m,mean_speed_mps"]
+    table = ["| flight time (s) | RMS AGL error (m) | max abs AGL error (m) | mean speed (m/s) |", "|---:|---:|---:|---:|"]
+    for f in front:
+        mean_v = problem.distance_m[-1] / f.flight_time_s
+        lines.append(f"{f.flight_time_s:.3f},{f.rms_m:.4f},{f.max_abs_m:.4f},{mean_v:.3f}")
+        table.append(f"| {f.flight_time_s:.1f} | {f.rms_m:.3f} | {f.max_abs_m:.2f} | {mean_v:.2f} |")
+    (args.out / "front.csv").write_text("\n".join(lines) + "\n")
+    (args.out / "table.md").write_text("\n".join(table) + "\n")
+    front_figure(front, f"{mission.path}: bound, {agl:g} m AGL").savefig(args.out / "front.png")
+    print("\n".join(table))
+    print(f"shortest possible flight {problem.min_time_s():.1f} s; written: {args.out / 'front.csv'}, "
+          f"{args.out / 'table.md'}, {args.out / 'front.png'}")
+    return 0
+
+
+def run_controllers(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.comparison import ROW_FIELDS, compare_controllers, comparison_figure, comparison_markdown
+    from terrafollow.cli._options import load_controller_values, load_vehicle
+    from terrafollow.control.preview import PreviewParams
+    from terrafollow.tuning.missions import _load, cases_from_args, open_terrain, standard_split
+
+    if args.data is not None:
+        train, held = standard_split(args.data, per_dem=args.per_dem, seed=2022, leg_m=args.leg)
+        cases = (*held, *train)
+    elif args.dem and args.mission:
+        cases = tuple(cases_from_args(args.dem, args.mission, args.agl))
+    else:
+        raise ConfigurationError("give --data DIR, or --dem with --mission files")
+    vehicle = load_vehicle(args.vehicle)
+    controllers = {"paper": ControllerParams(target_agl_m=args.agl)}
+    if args.paper_tuned is not None:
+        controllers["paper auto-tuned"] = ControllerParams(target_agl_m=args.agl,
+                                                           **load_controller_values(args.paper_tuned, "paper"))
+    controllers["preview"] = PreviewParams(target_agl_m=args.agl,
+                                           **load_controller_values(args.preview_params, "preview"))
+    args.out.mkdir(parents=True, exist_ok=True)
+    done = []
+    for case in cases:
+        mission = _load(case)
+        comparison = compare_controllers(open_terrain(case.dem), mission, controllers, vehicle, bound_at="preview",
+                                         seed=args.seed, bound_step_m=args.bound_step, name=case.name)
+        done.append(comparison)
+        print(comparison_markdown((comparison,)).split("\n", 2)[2], flush=True)
+        if not args.no_figures:
+            comparison_figure(comparison).savefig(args.out / f"{case.name}.png")
+    table = comparison_markdown(tuple(done))
+    (args.out / "table.md").write_text(table + "\n")
+    rows = ["mission,controller," + ",".join(ROW_FIELDS)]
+    rows += [f"{c.mission},{f.label}," + ",".join(f"{f.figures[k]:.6g}" for k in ROW_FIELDS) for c in done for f in c.flights]
+    (args.out / "controllers.csv").write_text("\n".join(rows) + "\n")
+    print(f"written: {args.out / 'table.md'}, {args.out / 'controllers.csv'}"
+          + ("" if args.no_figures else f", {len(done)} figures"))
     return 0
