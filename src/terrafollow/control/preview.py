@@ -101,7 +101,7 @@ class PreviewParams:
     period_s: float = PAPER_PERIOD_S
     climb_fraction: ArrayLike = 0.8
     accel_z_mps2: ArrayLike = 0.8
-    smoothing_m: ArrayLike = 60.0
+    smoothing_m: ArrayLike = 20.0
     floor_fraction: ArrayLike = 0.8
     dem_cell_m: float | None = None
     envelope_margin_m: float = 0.0
@@ -380,7 +380,8 @@ class PreviewController(TerrainFollowingController):
         dist = d.distance_m[idx]
         v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, dist, p.accel_hor_mps2, p.decel_hor_mps2,
                           v_est * v_est)
-        q = (s + v_est * p.speed_lead_s - dist[:, 0]) / d.step_m
+        lead = p.speed_lead_s  # where the vehicle can be after the lead time, accelerating (so it starts from rest)
+        q = (s + v_est * lead + 0.5 * p.accel_hor_mps2 * lead * lead - dist[:, 0]) / d.step_m
         j = np.clip(q.astype(np.int64), 0, self._h - 2)
         w = np.clip(q - j, 0.0, 1.0)
         rows = np.arange(self.n)
