@@ -18,9 +18,9 @@ from rasterio.transform import from_origin
 from terrafollow.cli.main import main
 from terrafollow.control import ControllerParams
 from terrafollow.geodesy import LocalFrame
+from terrafollow.link import (EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER,
+                              EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlyConfig, fly)
 from terrafollow.link.emulator import Emulator, EmulatorConfig, Faults
-from terrafollow.link.fly import (EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER,
-                                  EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlyConfig, fly)
 from terrafollow.link.limits import CommandLimits
 from terrafollow.link.mav import signing_key
 from terrafollow.mission import load_mission

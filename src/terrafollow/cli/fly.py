@@ -22,7 +22,7 @@ from terrafollow.link.limits import CommandLimits
 
 
 def _epilog() -> str:
-    from terrafollow.link.fly import EXIT_CODES
+    from terrafollow.link.outcome import EXIT_CODES
 
     return "exit codes:\n" + "\n".join(f"  {code:3d}  {text}" for code, text in sorted(EXIT_CODES.items()))
 
@@ -77,7 +77,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from terrafollow.cli.common import open_dem
-    from terrafollow.link.fly import FlyConfig, fly
+    from terrafollow.link.config import FlyConfig
+    from terrafollow.link.fly import fly
     from terrafollow.link.mav import signing_key
     from terrafollow.mission import load_mission
 

@@ -3,8 +3,10 @@
 Importing this package selects MAVLink 2 framing for pymavlink (``MAVLINK20=1``).
 """
 
+from terrafollow.link.config import FlyConfig
 from terrafollow.link.emulator import Emulator, EmulatorConfig, Faults, TruthSample
-from terrafollow.link.fly import (
+from terrafollow.link.fly import fly
+from terrafollow.link.outcome import (
     EXIT_AUTOPILOT_REFUSED,
     EXIT_CODES,
     EXIT_COMPLETE,
@@ -12,10 +14,8 @@ from terrafollow.link.fly import (
     EXIT_PILOT_TAKEOVER,
     EXIT_PREFLIGHT_REFUSED,
     EXIT_SAFETY_STOP,
-    FlyConfig,
     FlyResult,
     LoopTiming,
-    fly,
 )
 from terrafollow.link.limits import CommandLimits, LimitedCommand, limit_command
 

@@ -1,0 +1,66 @@
+"""FlyConfig: everything ``fly`` is told: connection, controller, hard limits, timeouts, safety thresholds."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from terrafollow.control import ControllerParams
+from terrafollow.errors import ConfigurationError
+from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS
+from terrafollow.link.limits import CommandLimits
+from terrafollow.link.mav import mavlink
+
+
+@dataclass(frozen=True)
+class FlyConfig:
+    """How to fly. Times are vehicle seconds (wall seconds x ``speedup``; 1 with a real autopilot).
+
+    controller: the controller parameters (target AGL, gains, look-ahead, speed...). Its
+        ``max_v_hor_mps`` is capped at ``speed_margin`` x the vehicle's lean-limited top speed.
+    limits: hard limits on every command (``max_horizontal_mps`` is also capped as above).
+    altitude_source: "relative" (DEM at home + autopilot relative altitude) or "amsl".
+    """
+
+    connect: str
+    controller: ControllerParams
+    limits: CommandLimits = CommandLimits()
+    altitude_source: Literal["relative", "amsl"] = "relative"
+    takeoff: bool = False
+    land: bool = False
+    force: bool = False
+    set_params: dict[str, float] = field(default_factory=dict)
+    signing_key: bytes | None = None
+    log_path: Path | None = None
+    tlog_path: Path | None = None
+    heartbeat_timeout_s: float = 30.0
+    arm_timeout_s: float = 120.0
+    takeoff_timeout_s: float = 60.0
+    telemetry_rate_hz: float = 10.0
+    telemetry_hold_s: float = 1.0
+    telemetry_lost_s: float = 5.0
+    min_battery_pct: float = 20.0
+    stop_hold_s: float = 3.0
+    speed_margin: float = 0.9
+    max_time_s: float | None = None
+    speedup: float = 1.0
+    source_system: int = 255
+    source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+
+    def __post_init__(self) -> None:
+        if self.altitude_source not in ("relative", "amsl"):
+            raise ConfigurationError(f"altitude source must be 'relative' or 'amsl', got {self.altitude_source!r}")
+        if not 0 < self.telemetry_hold_s < self.telemetry_lost_s:
+            raise ConfigurationError("telemetry_hold_s must be > 0 and below telemetry_lost_s")
+        if self.telemetry_rate_hz < 5:
+            raise ConfigurationError(f"telemetry rate must be >= 5 Hz, got {self.telemetry_rate_hz!r}")
+        if not 0 < self.speed_margin <= 1:
+            raise ConfigurationError(f"speed margin must be in (0, 1], got {self.speed_margin!r}")
+        if not (self.speedup > 0 and math.isfinite(self.speedup)):
+            raise ConfigurationError(f"speedup must be > 0, got {self.speedup!r}")
+        unknown = sorted(set(self.set_params) - set(ARDUCOPTER_DEFAULTS))
+        if unknown:
+            raise ConfigurationError(f"--set-params: {unknown} not among the parameters terrafollow handles "
+                                     f"({', '.join(sorted(ARDUCOPTER_DEFAULTS))})")

@@ -1,0 +1,95 @@
+"""Fault injection: the faults a flight must survive, timed from the first GUIDED velocity setpoint.
+
+:class:`Faults` says what goes wrong and when; :class:`FaultInjector` makes the vehicle-side faults
+happen (pilot mode switch, GNSS jump, low battery, frozen telemetry). The link-side ones (loss,
+delay, link drop) are applied by :class:`~terrafollow.link.emulator.wire.Wire`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from terrafollow.errors import ConfigurationError
+from terrafollow.link.mav import COPTER_MODES, mavlink
+
+if TYPE_CHECKING:
+    from terrafollow.link.emulator.copter import EmulatedCopter
+    from terrafollow.link.emulator.wire import Wire
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults the emulator injects; times in vehicle seconds after the first GUIDED velocity setpoint.
+
+    loss_fraction: each message, either way, is dropped with this probability.
+    delay_s: every outgoing message is delayed by this long.
+    link_drop_at_s / link_drop_for_s: nothing goes either way during this window.
+    freeze_at_s / freeze_for_s: GLOBAL_POSITION_INT repeats the same content (same time_boot_ms).
+    pilot_mode_at_s / pilot_mode: the pilot switches to this mode (RC mode switch).
+    gnss_jump_at_s / gnss_jump_m: the reported position jumps this far east and stays offset.
+    low_battery_at_s: the battery reads 10 % and the autopilot warns "Battery 1 is low".
+    """
+
+    loss_fraction: float = 0.0
+    delay_s: float = 0.0
+    link_drop_at_s: float | None = None
+    link_drop_for_s: float = math.inf
+    freeze_at_s: float | None = None
+    freeze_for_s: float = math.inf
+    pilot_mode_at_s: float | None = None
+    pilot_mode: str = "LOITER"
+    gnss_jump_at_s: float | None = None
+    gnss_jump_m: float = 60.0
+    low_battery_at_s: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.loss_fraction < 1.0:
+            raise ConfigurationError(f"fault loss_fraction must be in [0, 1), got {self.loss_fraction!r}")
+        if not self.delay_s >= 0:
+            raise ConfigurationError(f"fault delay_s must be >= 0, got {self.delay_s!r}")
+        if self.pilot_mode.upper() not in COPTER_MODES:
+            raise ConfigurationError(f"fault pilot_mode {self.pilot_mode!r} is not an ArduCopter mode")
+
+
+def in_window(at_s: float | None, length_s: float, t_s: float | None) -> bool:
+    """Whether mission time ``t_s`` (None before the first setpoint) lies in [at_s, at_s + length_s)."""
+    return at_s is not None and t_s is not None and at_s <= t_s < at_s + length_s
+
+
+class FaultInjector:
+    """Makes the vehicle-side faults happen; ``tick`` runs before every physics step."""
+
+    def __init__(self, faults: Faults, copter: EmulatedCopter, wire: Wire) -> None:
+        self.faults = faults
+        self.copter = copter
+        self.wire = wire
+        self._pilot_done = self.jump_active = False
+
+    def tick(self) -> None:
+        f, c = self.faults, self.copter
+        t = c.mission_time_s
+        if t is None:
+            return
+        if f.pilot_mode_at_s is not None and not self._pilot_done and t >= f.pilot_mode_at_s:
+            self._pilot_done = True
+            c.set_mode(f.pilot_mode.upper(), "pilot RC switch")
+        if f.gnss_jump_at_s is not None and not self.jump_active and t >= f.gnss_jump_at_s:
+            self.jump_active = True
+            c.event(f"GNSS jump {f.gnss_jump_m} m east")
+        if f.low_battery_at_s is not None and not c.battery_low and t >= f.low_battery_at_s:
+            c.battery_low = True
+            c.event("battery low")
+            self.wire.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                 f"Battery 1 is low {c.battery_voltage():.2f}V used {c.used_mah():.0f} mAh")
+
+    def telemetry_frozen(self) -> bool:
+        """GLOBAL_POSITION_INT repeats itself now."""
+        return in_window(self.faults.freeze_at_s, self.faults.freeze_for_s, self.copter.mission_time_s)
+
+    @property
+    def gnss_offset_east_m(self) -> float:
+        """How far east of the truth the reported position is, m."""
+        return self.faults.gnss_jump_m if self.jump_active else 0.0
