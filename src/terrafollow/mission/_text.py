@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from terrafollow.errors import MissionError
 
+# The largest mission document read (a file, or the KML inside a KMZ): a survey .plan or a long GPX
+# track is a few MB; parsing holds several times the document in memory, so this bounds that too.
+MAX_DOCUMENT_BYTES = 64 << 20
+
 
 def _line_of(data: bytes, offset: int) -> int:
     return data.count(b"\n", 0, offset) + 1

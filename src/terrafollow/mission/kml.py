@@ -18,13 +18,17 @@
 
 from __future__ import annotations
 
+import codecs
 import io
+import lzma
 import re
 import zipfile
+import zlib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from terrafollow.errors import MissionError
+from terrafollow.mission._text import MAX_DOCUMENT_BYTES
 from terrafollow.mission.model import AltitudeFrame, Mission, Waypoint, make_waypoint
 
 _ALTITUDE_MODES = {
@@ -53,8 +57,35 @@ def _text(element: ET.Element | None) -> str:
     return (element.text or "").strip() if element is not None else ""
 
 
+_DECLARED_ENCODING = re.compile(rb"""^\s*<\?xml[^>]*?\sencoding\s*=\s*["']([^"']*)["']""")
+
+
 def parse_xml(data: bytes, path: str, what: str) -> ET.Element:
-    """Root element of an XML document; MissionError with line/column on a syntax error."""
+    """Root element of an XML document; MissionError with line/column on a syntax error.
+
+    Expat decodes UTF-8, UTF-16, ISO-8859-1, ASCII and Python's single-byte codecs itself; a document
+    declaring another text encoding Python knows (Shift_JIS, UTF-32, ...) is decoded by Python first.
+    An encoding no codec knows (``encoding="UTF-Z"``) is a MissionError naming it.
+    """
+    try:
+        return _fromstring(data, path, what)
+    except (LookupError, ValueError):  # expat has no decoder for the declared encoding
+        pass
+    declared = _DECLARED_ENCODING.match(data[:1024])
+    encoding = declared.group(1).decode("ascii", "replace") if declared else "(undeclared)"
+    try:
+        if not codecs.lookup(encoding)._is_text_encoding:
+            raise LookupError(encoding)
+        text = data.decode(encoding)
+    except LookupError:
+        raise MissionError(f"the XML declaration names encoding {encoding!r}, which is not a known text encoding; "
+                           f"not a readable {what} file", path=path, location="line 1") from None
+    except UnicodeError as exc:
+        raise MissionError(f"not {encoding} text as its XML declaration says ({exc})", path=path, location="line 1") from None
+    return _fromstring(text, path, what)
+
+
+def _fromstring(data: bytes | str, path: str, what: str) -> ET.Element:
     try:
         return ET.fromstring(data)
     except ET.ParseError as exc:
@@ -63,9 +94,10 @@ def parse_xml(data: bytes, path: str, what: str) -> ET.Element:
 
 
 def _kmz_document(data: bytes, path: str) -> bytes:
+    """The KML document of a KMZ; MissionError for a damaged archive or one inflating past MAX_DOCUMENT_BYTES."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-    except zipfile.BadZipFile as exc:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError) as exc:  # damaged directory
         raise MissionError(f"not a KMZ (zip) archive: {exc}", path=path) from None
     with archive:
         names = [n for n in archive.namelist() if n.lower().endswith(".kml")]
@@ -73,9 +105,15 @@ def _kmz_document(data: bytes, path: str) -> bytes:
             raise MissionError("KMZ archive holds no .kml file", path=path)
         chosen = next((n for n in names if n.lower() == "doc.kml"), names[0])
         try:
-            return archive.read(chosen)
-        except (zipfile.BadZipFile, OSError, RuntimeError) as exc:
+            with archive.open(chosen) as member:
+                document = member.read(MAX_DOCUMENT_BYTES + 1)
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, RuntimeError, NotImplementedError,
+                zlib.error, lzma.LZMAError) as exc:
             raise MissionError(f"cannot read {chosen!r} from the KMZ archive: {exc}", path=path) from None
+        if len(document) > MAX_DOCUMENT_BYTES:
+            raise MissionError(f"{chosen!r} in the KMZ archive inflates to more than {MAX_DOCUMENT_BYTES} bytes, "
+                               "far too large for a mission (a zip bomb?)", path=path)
+        return document
 
 
 def _frame(geometry: ET.Element, path: str, location: str) -> AltitudeFrame:

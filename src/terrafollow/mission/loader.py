@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from terrafollow.errors import MissionError
+from terrafollow.mission._text import MAX_DOCUMENT_BYTES
 from terrafollow.mission.csv_table import read_csv
 from terrafollow.mission.gpx import read_gpx
 from terrafollow.mission.kml import read_kml
@@ -22,7 +23,6 @@ READERS: dict[str, Callable[[bytes, str], Mission]] = {
     "gpx": read_gpx,
     "csv": read_csv,
 }
-MAX_FILE_BYTES = 256 << 20
 EXTENSIONS = {
     ".plan": "plan",
     ".waypoints": "wpl",
@@ -55,16 +55,16 @@ def load_mission(path: str | os.PathLike[str], format: str | None = None) -> Mis
     if reader is None:
         raise MissionError(f"unknown mission format {format!r}; known: {', '.join(READERS)}", path=name)
     try:
-        size = Path(name).stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise MissionError(f"{size} bytes is far too large for a mission file (limit {MAX_FILE_BYTES})", path=name)
-        data = Path(name).read_bytes()
+        with open(name, "rb") as f:  # read at most the limit: the size of a device or pipe is unknown beforehand
+            data = f.read(MAX_DOCUMENT_BYTES + 1)
     except FileNotFoundError:
         raise MissionError("no such file", path=name) from None
     except IsADirectoryError:
         raise MissionError("is a directory, not a mission file", path=name) from None
     except OSError as exc:
         raise MissionError(f"cannot read: {exc.strerror or exc}", path=name) from None
+    if len(data) > MAX_DOCUMENT_BYTES:
+        raise MissionError(f"more than {MAX_DOCUMENT_BYTES} bytes: far too large for a mission file", path=name)
     if not data.strip():
         raise MissionError("file is empty", path=name)
     return reader(data, name)

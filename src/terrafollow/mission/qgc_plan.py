@@ -60,8 +60,11 @@ def _number(value: Any, what: str, path: str, location: str) -> float:
     if value is None:
         return math.nan
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise MissionError(f"{what} must be a number or null, got {value!r}", path=path, location=location)
-    return float(value)
+        raise MissionError(f"{what} must be a number or null, got {value!r}"[:200], path=path, location=location)
+    try:
+        return float(value)
+    except OverflowError:
+        raise MissionError(f"{what} {str(value)[:20]}... is far out of range", path=path, location=location) from None
 
 
 def _integer(value: Any, what: str, path: str, location: str) -> int:
@@ -135,9 +138,10 @@ def _landing_items(obj: dict, kind: str, seq: int, path: str, source: str) -> li
     frame = _mav.MAV_FRAME_GLOBAL_RELATIVE_ALT if relative else _mav.MAV_FRAME_GLOBAL
     nan = math.nan
     items = []
-    if obj.get("useDoChangeSpeed") and isinstance(obj.get("finalApproachSpeed"), (int, float)):
+    if obj.get("useDoChangeSpeed") and obj.get("finalApproachSpeed") is not None:
+        speed = _number(obj["finalApproachSpeed"], "finalApproachSpeed", path, source)
         items.append(MissionItem(seq, DO_CHANGE_SPEED, _mav.MAV_FRAME_MISSION,
-                                 (0.0, float(obj["finalApproachSpeed"]), -1.0, 0.0, 0.0, 0.0, 0.0), f"{source} approach speed"))
+                                 (0.0, speed, -1.0, 0.0, 0.0, 0.0, 0.0), f"{source} approach speed"))
         seq += 1
     loiter = obj.get("useLoiterToAlt", True)
     approach_cmd = _mav.MAV_CMD_NAV_LOITER_TO_ALT if loiter else _mav.MAV_CMD_NAV_WAYPOINT
@@ -154,6 +158,10 @@ def read_plan(data: bytes, path: str) -> Mission:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MissionError(f"not valid JSON: {exc.msg}", path=path, location=f"line {exc.lineno}, column {exc.colno}") from None
+    except RecursionError:
+        raise MissionError("JSON nested too deeply to be a QGroundControl plan", path=path) from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise MissionError(f"not a usable JSON plan: {exc}", path=path) from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         found = doc.get("fileType") if isinstance(doc, dict) else type(doc).__name__
         raise MissionError(f"not a QGroundControl plan: fileType is {found!r}, expected 'Plan'", path=path)

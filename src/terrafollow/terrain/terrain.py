@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pyproj import CRS, Transformer
 
-from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError, VerticalDatumError
+from terrafollow.errors import ConfigurationError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
 from terrafollow.geodesy import GEOD, WGS84, LocalFrame, check_lat_lon
 from terrafollow.terrain.cache import BlockCache
 from terrafollow.terrain.datum import VerticalDatum
@@ -181,6 +181,9 @@ class Terrain:
                 boxes.append((x0, y0, x1, y1))
             else:
                 boxes.append(Transformer.from_crs(g.crs, WGS84, always_xy=True).transform_bounds(x0, y0, x1, y1, densify_pts=21))
+            if not all(math.isfinite(v) for v in boxes[-1]) or not -90.0 <= boxes[-1][1] <= boxes[-1][3] <= 90.0:
+                raise DEMOpenError(f"{_names(g.tiles)}: the raster's area ({x0:g}, {y0:g}, {x1:g}, {y1:g} in "
+                                   f"{crs_label(g.crs)}) has no place on the globe (damaged georeferencing?)")
         return (min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes), max(b[3] for b in boxes))
 
     # -- errors ----------------------------------------------------------------------------------

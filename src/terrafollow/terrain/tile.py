@@ -8,6 +8,7 @@ neighbour) so the four cells of any bilinear quad come from a single block.
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +81,7 @@ class Tile:
         self.pixel_is_point = dataset.tags().get("AREA_OR_POINT", "Area").lower() == "point"
         if self.height < 2 or self.width < 2:
             raise DEMOpenError(f"{name}: raster is {self.width}x{self.height} cells; bilinear interpolation needs at least 2x2")
+        _check_georeferencing(dataset, name)
         if not np.issubdtype(np.dtype(dataset.dtypes[0]), np.number) or np.issubdtype(np.dtype(dataset.dtypes[0]), np.complexfloating):
             raise DEMOpenError(f"{name}: band 1 has data type {dataset.dtypes[0]}, not real-valued heights")
 
@@ -104,9 +106,14 @@ class Tile:
         if not (self.crs.is_geographic or self.crs.is_projected):
             raise CRSError(f"{name}: CRS {crs_label(self.crs)} is neither geographic nor projected")
         self.is_wgs84_lonlat = same_crs(self.crs, CRS.from_epsg(4326))
+        if self.crs.is_geographic:
+            _check_geographic_extent(self, name)
         self.vertical_datum = self._resolve_datum(file_crs, user_crs, vertical_datum)
 
         self.cell_size_m = self._cell_size_m()
+        if not all(math.isfinite(v) and v > 0.0 for v in self.cell_size_m):
+            raise DEMOpenError(f"{name}: cells of {self.cell_size_m[0]:g} x {self.cell_size_m[1]:g} m from the geotransform "
+                               f"{tuple(self.transform)[:6]} are not a usable resolution (damaged georeferencing?)")
         self.smoothing_m = float(smoothing_m)
         sig_c = smoothing_m / self.cell_size_m[0] if smoothing_m > 0 else 0.0
         sig_r = smoothing_m / self.cell_size_m[1] if smoothing_m > 0 else 0.0
@@ -243,6 +250,41 @@ class Tile:
             self._keepalive.close()
 
 
+def _check_georeferencing(dataset: Any, name: str) -> None:
+    """DEMOpenError unless ``dataset`` has a usable geotransform: finite, invertible, finite bounds.
+
+    A raster whose georeferencing tags are missing or damaged opens in GDAL with a warning ("no
+    geotransform") and the identity transform: 1-unit cells from (0, 0), rows going up in y. No DEM
+    is laid out like that, so it is refused rather than placed at the origin; so are rasters
+    georeferenced only by ground control points or RPCs (they need warping first).
+    """
+    t = dataset.transform
+    a, b, c, d, e, f = (float(v) for v in tuple(t)[:6])
+    if t.is_identity:
+        how = "ground control points" if dataset.gcps[0] else ("RPCs" if getattr(dataset, "rpcs", None) else None)
+        if how:
+            raise DEMOpenError(f"{name}: georeferenced by {how} only, without a geotransform; "
+                               "warp it to a grid first (e.g. gdalwarp)")
+        raise DEMOpenError(f"{name}: has no geotransform (its georeferencing is missing or damaged; GDAL would place "
+                           "it at 0, 0 with 1-unit cells)")
+    determinant = a * e - b * d
+    if not all(math.isfinite(v) for v in (a, b, c, d, e, f, determinant)) or determinant == 0.0:
+        raise DEMOpenError(f"{name}: geotransform {(c, a, b, f, d, e)} (GDAL order) is not a usable grid: "
+                           "cell size zero or not finite (damaged georeferencing?)")
+    if not all(math.isfinite(float(v)) for v in dataset.bounds):
+        raise DEMOpenError(f"{name}: bounds {tuple(dataset.bounds)} are not finite (damaged georeferencing?)")
+
+
+def _check_geographic_extent(tile: Tile, name: str) -> None:
+    """DEMOpenError if a geographic raster's cell centres are off the globe (latitude beyond +-90 degrees)."""
+    corners = [tile.transform @ (c, r) for r in (0.5, tile.height - 0.5) for c in (0.5, tile.width - 0.5)]
+    lats = [abs(float(y)) for _, y in corners]
+    lons = [abs(float(x)) for x, _ in corners]
+    if max(lats) > 90.0 + 1e-9 or max(lons) > 540.0:
+        raise DEMOpenError(f"{name}: cell centres reach latitude {max(lats):g}, longitude {max(lons):g} degrees, "
+                           "off the globe (damaged georeferencing?)")
+
+
 def open_dataset(path: str | Path) -> Any:
     """rasterio dataset for ``path`` (a file, or a GDAL ``/vsi...`` path or URL); DEMOpenError naming it if GDAL cannot read it."""
     text = str(path)
@@ -253,7 +295,10 @@ def open_dataset(path: str | Path) -> Any:
     if not virtual and p.is_dir():
         raise DEMOpenError(f"{p}: is a directory, not a raster file")
     try:
-        return rasterio.open(text if virtual else p)
+        with warnings.catch_warnings():
+            # a missing geotransform is refused with its own error when the tile is built
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            return rasterio.open(text if virtual else p)
     except rasterio.errors.RasterioError as exc:
         hint = ""
         if not virtual and p.suffix.lower() == ".hgt":
