@@ -335,3 +335,71 @@ def test_directory_and_extension_named_format(tmp_path):
         load_mission(tmp_path, format="gpx")
     path = _write(tmp_path, "route.dat", "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t0\t0\t0\t1\n1\t0\t3\t16\t0\t0\t0\t0\t39.44\t-0.56\t40\t1\n")
     assert load_mission(path, format="waypoints").format == "wpl"
+
+
+# ---------------------------------------------------------------- damaged and hostile files (issue 13)
+
+_ROUTE = "<Placemark><name>Cañada</name><LineString><coordinates>-0.56,39.44 -0.55,39.43</coordinates></LineString></Placemark>"
+_GPX_ROUTE = '<rte><rtept lat="39.44" lon="-0.56"/><rtept lat="39.43" lon="-0.55"/></rte>'
+
+
+@pytest.mark.parametrize("name, text", [
+    ("typo.kml", _kml(_ROUTE).replace('encoding="UTF-8"', 'encoding="UTF-Z"')),
+    ("typo.gpx", _gpx(_GPX_ROUTE).replace('<?xml version="1.0"?>', '<?xml version="1.0" encoding="UTF-Z"?>')),
+    ("codec.kml", _kml(_ROUTE).replace('encoding="UTF-8"', 'encoding="zlib"')),   # a Python codec, not a text encoding
+])
+def test_unknown_declared_xml_encoding_is_a_one_line_error_naming_the_file(tmp_path, name, text):
+    path = _write(tmp_path, name, text.replace("Cañada", "Canada"))
+    with pytest.raises(MissionError) as info:
+        load_mission(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: line 1: the XML declaration names encoding") and "\n" not in message
+    assert "not a known text encoding" in message
+
+
+def test_xml_in_a_multibyte_encoding_expat_lacks_is_decoded_as_declared(tmp_path):
+    text = _kml(_ROUTE.replace("Cañada", "富士山")).replace('encoding="UTF-8"', 'encoding="Shift_JIS"')
+    m = load_mission(_write(tmp_path, "sjis.kml", text.encode("shift_jis")))
+    assert m.waypoints[0].source == "Placemark '富士山' point 1" and m.lat_deg.tolist() == [39.44, 39.43]
+
+
+def _zip_with(member: str, writes: int, chunk: bytes) -> bytes:
+    import io
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z, z.open(member, "w", force_zip64=True) as f:
+        f.write(b'<?xml version="1.0"?><kml><Document>')
+        for _ in range(writes):
+            f.write(chunk)
+        f.write(b"</Document></kml>")
+    return buf.getvalue()
+
+
+def test_kmz_zip_bomb_is_refused_without_inflating_it_whole(tmp_path):
+    import tracemalloc
+    bomb = _zip_with("doc.kml", 200, b" " * (1 << 20))      # 200 MiB of KML in a ~200 kB archive
+    assert len(bomb) < 1 << 20
+    path = _write(tmp_path, "bomb.kmz", bomb)
+    tracemalloc.start()
+    try:
+        with pytest.raises(MissionError, match=r"bomb\.kmz: 'doc\.kml' in the KMZ archive inflates to more than 67108864 bytes"):
+            load_mission(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 150 << 20                              # stops at the 64 MiB limit: never holds the whole document
+
+
+def test_kmz_with_a_damaged_central_directory_is_a_mission_error(tmp_path):
+    data = bytearray(_zip_with("doc.kml", 1, _ROUTE.encode()))
+    eocd = data.rfind(b"PK\x05\x06")
+    data[eocd + 16:eocd + 20] = (0xFFFFFF00).to_bytes(4, "little")   # central directory offset past the end
+    with pytest.raises(MissionError, match=r"cd\.kmz: (not a KMZ \(zip\) archive|cannot read .doc\.kml. from the KMZ archive)"):
+        load_mission(_write(tmp_path, "cd.kmz", bytes(data)))
+
+
+def test_mission_file_size_is_capped_before_reading(tmp_path):
+    huge = tmp_path / "huge.gpx"
+    with open(huge, "wb") as f:                          # a sparse 1 GB file: nothing is written to disk
+        f.truncate(1 << 30)
+    with pytest.raises(MissionError, match=r"huge\.gpx: more than 67108864 bytes: far too large for a mission file"):
+        load_mission(huge)

@@ -336,3 +336,20 @@ def test_wpl_110_without_home_line_keeps_every_item(tmp_path):
     text = "QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t39.4420\t-0.5589\t40\t1\n2\t0\t3\t16\t0\t0\t0\t0\t39.4410\t-0.5589\t40\t1\n"
     m = load_mission(_write(tmp_path, "nohome.waypoints", text))
     assert m.home is None and [w.source for w in m.waypoints] == ["line 2", "line 3"]
+
+
+# ---------------------------------------------------------------- hostile JSON (issue 13)
+
+@pytest.mark.parametrize("text, what", [
+    ("[" * 100_000 + "]" * 100_000, "JSON nested too deeply"),                      # RecursionError in json
+    ('{"fileType": "Plan", "version": ' + "1" * 5000 + "}", "not a usable JSON plan"),  # int digit limit
+])
+def test_plan_json_that_python_cannot_hold_is_a_mission_error(tmp_path, text, what):
+    with pytest.raises(MissionError, match=rf"deep\.plan: {what}"):
+        load_mission(_write(tmp_path, "deep.plan", text))
+
+
+def test_plan_number_beyond_float_range_is_a_mission_error_naming_the_item(tmp_path):
+    plan = _plan([_simple(16, 3, [0, 0, 0, None, 39.44, -0.558, 10 ** 400], 1)])
+    with pytest.raises(MissionError, match=r"big\.plan: item 1: param7 1000.*far out of range"):
+        load_mission(_write(tmp_path, "big.plan", plan))

@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import rasterio
+import rasterio.errors
 from affine import Affine
 from pyproj import Transformer
 
 from terrafollow.cli.main import main
-from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError, VerticalDatumError
+from terrafollow.errors import ConfigurationError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.terrain import Terrain, VerticalDatum
 
@@ -268,3 +269,53 @@ def test_geotiff_with_a_compound_crs_states_its_datum(tmp_path):
         assert t.info()[0].crs.startswith("EPSG:25830")
     with pytest.raises(VerticalDatumError, match="egm96"):
         Terrain.open(path, vertical_datum="egm96")
+
+
+# -- damaged georeferencing (issue 13) --------------------------------------------------------------
+
+def _tiff_tag_entries(data: bytes) -> dict[int, int]:
+    """Tag id -> byte offset of its entry in a classic little-endian TIFF's first IFD."""
+    assert data[:4] == b"II*\x00"
+    ifd = int.from_bytes(data[4:8], "little")
+    count = int.from_bytes(data[ifd:ifd + 2], "little")
+    return {int.from_bytes(data[e:e + 2], "little"): e for e in range(ifd + 2, ifd + 2 + 12 * count, 12)}
+
+
+def test_geotiff_with_damaged_georeferencing_tags_is_refused_at_open_naming_the_file(tmp_path):
+    good = write_tile(tmp_path / "good.tif", 0, 0, 20, 30)
+    data = bytearray(good.read_bytes())
+    entries = _tiff_tag_entries(bytes(data))
+    for tag in (33550, 33922):          # ModelPixelScale, ModelTiepoint: GDAL then has no geotransform
+        data[entries[tag]:entries[tag] + 2] = (65000).to_bytes(2, "little")
+    damaged = tmp_path / "damaged.tif"
+    damaged.write_bytes(bytes(data))
+    with pytest.warns(rasterio.errors.NotGeoreferencedWarning), rasterio.open(damaged) as ds:  # GDAL: identity transform, CRS intact
+        assert ds.transform.is_identity and ds.crs is not None
+    with pytest.raises(DEMOpenError, match=r"damaged\.tif: has no usable geotransform"):
+        Terrain.open(damaged)
+    with Terrain.open(good) as t:       # the undamaged file still opens
+        assert t.bounds_wgs84[0] < t.bounds_wgs84[2]
+
+
+@pytest.mark.parametrize("xsize, ysize, what", [
+    (0.0, 10.0, "no usable geotransform"),           # GDAL stores a zero cell size as a lone tie point
+    (float("nan"), 10.0, "not a usable grid"),
+    (float("inf"), 10.0, "not a usable grid"),
+    (1e-300, 10.0, "not a usable"),
+])
+def test_zero_or_non_finite_resolution_is_refused_at_open(tmp_path, xsize, ysize, what):
+    path = tmp_path / "res.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=4, height=3, count=1, dtype="float32", crs=CRS,
+                       transform=_north_up(X0, Y0, xsize, ysize)) as dst:
+        dst.write(np.ones((3, 4), np.float32), 1)
+    with pytest.raises(DEMOpenError, match=rf"res\.tif: .*{what}"):
+        Terrain.open(path)
+
+
+def test_geographic_raster_off_the_globe_is_refused(tmp_path):
+    path = tmp_path / "polar.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=4, height=3, count=1, dtype="float32", crs="EPSG:4326",
+                       transform=_north_up(-3.5, 1e6, 0.1, 0.1)) as dst:
+        dst.write(np.ones((3, 4), np.float32), 1)
+    with pytest.raises(DEMOpenError, match=r"polar\.tif: cell centres reach latitude"):
+        Terrain.open(path)

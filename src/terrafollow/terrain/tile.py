@@ -29,6 +29,9 @@ _TARGET_BLOCK_CELLS = 512
 # GDAL keeps its own block cache (default 5 % of RAM); reads run with this cap so memory stays
 # bounded by ``cache_bytes`` plus this.
 GDAL_CACHE_BYTES = 4 << 20
+# Finer cells than this are no terrain model (lidar DEMs are >= 0.1 m) but damaged georeferencing; they
+# would also turn a smoothing sigma in metres into an unbounded number of cells.
+MIN_CELL_M = 1e-3
 
 
 def _horizontal(crs: CRS) -> CRS:
@@ -111,7 +114,7 @@ class Tile:
         self.vertical_datum = self._resolve_datum(file_crs, user_crs, vertical_datum)
 
         self.cell_size_m = self._cell_size_m()
-        if not all(math.isfinite(v) and v > 0.0 for v in self.cell_size_m):
+        if not all(math.isfinite(v) and v >= MIN_CELL_M for v in self.cell_size_m):
             raise DEMOpenError(f"{name}: cells of {self.cell_size_m[0]:g} x {self.cell_size_m[1]:g} m from the geotransform "
                                f"{tuple(self.transform)[:6]} are not a usable resolution (damaged georeferencing?)")
         self.smoothing_m = float(smoothing_m)
@@ -261,12 +264,13 @@ def _check_georeferencing(dataset: Any, name: str) -> None:
     t = dataset.transform
     a, b, c, d, e, f = (float(v) for v in tuple(t)[:6])
     if t.is_identity:
-        how = "ground control points" if dataset.gcps[0] else ("RPCs" if getattr(dataset, "rpcs", None) else None)
+        # three ground control points are the fewest that place a grid (one is a tie point without a cell size)
+        how = "ground control points" if len(dataset.gcps[0]) >= 3 else ("RPCs" if getattr(dataset, "rpcs", None) else None)
         if how:
             raise DEMOpenError(f"{name}: georeferenced by {how} only, without a geotransform; "
                                "warp it to a grid first (e.g. gdalwarp)")
-        raise DEMOpenError(f"{name}: has no geotransform (its georeferencing is missing or damaged; GDAL would place "
-                           "it at 0, 0 with 1-unit cells)")
+        raise DEMOpenError(f"{name}: has no usable geotransform (its georeferencing is missing or damaged; GDAL would "
+                           "place it at 0, 0 with 1-unit cells)")
     determinant = a * e - b * d
     if not all(math.isfinite(v) for v in (a, b, c, d, e, f, determinant)) or determinant == 0.0:
         raise DEMOpenError(f"{name}: geotransform {(c, a, b, f, d, e)} (GDAL order) is not a usable grid: "
