@@ -403,3 +403,15 @@ def test_mission_file_size_is_capped_before_reading(tmp_path):
         f.truncate(1 << 30)
     with pytest.raises(MissionError, match=r"huge\.gpx: more than 67108864 bytes: far too large for a mission file"):
         load_mission(huge)
+
+
+def test_names_with_line_breaks_stay_on_the_error_line(tmp_path):
+    line = "<LineString><coordinates>-0.56,39.44 -0.55,39.43</coordinates></LineString>"
+    body = f"<Placemark><name>north\n  ridge</name>{line}</Placemark><Placemark><name>b</name>{line}</Placemark>"
+    with pytest.raises(MissionError) as info:
+        load_mission(_write(tmp_path, "names.kml", _kml(body)))
+    assert "\n" not in str(info.value) and "Placemark 'north ridge'" in str(info.value)
+    gpx = _gpx('<rte><name>r\n1</name><rtept lat="39.44" lon="-0.56"/></rte><rte><name>r2</name></rte>')
+    with pytest.raises(MissionError) as info:
+        load_mission(_write(tmp_path, "names.gpx", gpx))
+    assert "\n" not in str(info.value) and "'r 1'" in str(info.value)

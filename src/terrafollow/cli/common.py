@@ -24,7 +24,7 @@ BUILTIN_WORD = "builtin"
 def add_dem_arguments(parser: argparse.ArgumentParser, paths_option: bool = True) -> None:
     """Add --dem (unless ``paths_option`` is False: the caller has its own paths), --dem-crs, --vertical-datum, --smooth-m."""
     if paths_option:
-        parser.add_argument("--dem", nargs="+", metavar="PATH", default=None,
+        parser.add_argument("--dem", nargs="+", action="extend", metavar="PATH", default=None,
                             help=f"DEM files forming one terrain (default: {BUILTIN_WORD!r}, matplotlib's Jacksboro fault DEM)")
     parser.add_argument("--dem-crs", metavar="CRS", default=None,
                         help="horizontal CRS for DEM files that carry none (ESRI ASCII grids), e.g. EPSG:25830")

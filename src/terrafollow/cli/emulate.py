@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pymavlink URL: udpout:HOST:PORT sends to a GCS, tcpin:HOST:PORT waits like SITL (%(default)s)")
     p.add_argument("--home", required=True, metavar="LAT,LON", help="home / start position, WGS84 degrees")
     p.add_argument("--home-alt", type=float, metavar="M", help="ground height at home, m AMSL (default: from --dem, else 0)")
-    p.add_argument("--dem", nargs="+", metavar="PATH",
+    p.add_argument("--dem", nargs="+", action="extend", metavar="PATH",
                    help="DEM files (or 'builtin'): ground height for home and touchdown (default: flat at --home-alt)")
     p.add_argument("--vertical-datum", default=None, help="vertical datum of DEM files that do not state it")
     p.add_argument("--speedup", type=float, default=1.0, help="vehicle seconds per wall second; fly needs the same --speedup (%(default)s)")

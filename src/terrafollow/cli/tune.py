@@ -71,11 +71,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--data", type=Path,
                      help="shared data folder (dem/, missions/): train on generated routes over its DEMs and "
                           "Jacksboro, hold out its real missions (default: Jacksboro routes only)")
-    src.add_argument("--dem", nargs="+", metavar="PATH",
+    src.add_argument("--dem", nargs="+", action="extend", metavar="PATH",
                      help="your DEM (tiles of one mosaic): train on --train missions plus --per-dem generated "
                           "routes over it, judge on --held-out missions plus as many other generated routes")
-    s.add_argument("--train", nargs="+", default=[], metavar="MISSION", help="training mission files (with --dem)")
-    s.add_argument("--held-out", nargs="+", default=[], metavar="MISSION",
+    s.add_argument("--train", nargs="+", action="extend", default=[], metavar="MISSION", help="training mission files (with --dem)")
+    s.add_argument("--held-out", nargs="+", action="extend", default=[], metavar="MISSION",
                    help="held-out mission files (with --dem), never flown while tuning")
     s.add_argument("--agl", type=float, default=40.0, metavar="M", help="wanted height above ground, with --dem (%(default)s m)")
     s.add_argument("--per-dem", type=int, default=2, help="generated routes per DEM (%(default)s)")
@@ -91,7 +91,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     s = tsub.add_parser("identify", help="fit the vehicle model's vertical response to a logged step")
     s.add_argument("log", type=Path, help="terrafollow flight-log .csv or MAVLink .tlog of an altitude step")
-    s.add_argument("--fit", nargs="+", metavar="PARAM", choices=sorted(BOUNDS), default=list(IDENTIFIED),
+    s.add_argument("--fit", nargs="+", action="extend", metavar="PARAM", choices=sorted(BOUNDS), default=None,
                    help=f"VehicleParams fields to fit (default {' '.join(IDENTIFIED)}; choices {', '.join(sorted(BOUNDS))})")
     s.add_argument("--vehicle", type=Path, help="starting vehicle model JSON (the parameters not fitted come from it)")
     s.add_argument("--out", type=Path, help="write the identified vehicle model as JSON (for --vehicle)")
@@ -114,9 +114,9 @@ def _scale_args(s: argparse.ArgumentParser) -> None:
 
 
 def _mission_args(s: argparse.ArgumentParser) -> None:
-    s.add_argument("--dem", nargs="+", default=[], metavar="PATH",
+    s.add_argument("--dem", nargs="+", action="extend", default=[], metavar="PATH",
                    help="DEM file(s), one mosaic under every mission (default: the built-in Jacksboro DEM)")
-    s.add_argument("--mission", nargs="+", default=[], metavar="PATH", help="mission files flown over --dem")
+    s.add_argument("--mission", nargs="+", action="extend", default=[], metavar="PATH", help="mission files flown over --dem")
     s.add_argument("--generated", type=int, default=0, metavar="N",
                    help="add N random routes inside the DEM (seeded by --seed; default 3 without --mission)")
     s.add_argument("--agl", type=float, default=40.0, metavar="M", help="wanted height above ground (%(default)s m)")
@@ -273,7 +273,7 @@ def run_identify(args: argparse.Namespace) -> int:
     from terrafollow.tuning.identify import identify, read_step_log
 
     log = read_step_log(args.log)
-    result = identify(log, base=load_vehicle(args.vehicle), names=tuple(dict.fromkeys(args.fit)))
+    result = identify(log, base=load_vehicle(args.vehicle), names=tuple(dict.fromkeys(args.fit or IDENTIFIED)))
     print(f"{result.source}: {result.samples} altitude samples, RMS residual {result.rms_residual_m:.3f} m")
     for name, value in result.fitted.items():
         print(f"  {name} = {value:.3f}")

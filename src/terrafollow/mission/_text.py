@@ -36,3 +36,8 @@ def parse_float(text: str, what: str, path: str, location: str, decimal_comma: b
         return float(text.replace(",", ".") if decimal_comma else text)
     except ValueError:
         raise MissionError(f"{what} {text!r} is not a number", path=path, location=location) from None
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) as one space: a name fit for a one-line message."""
+    return " ".join(text.split())

@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from terrafollow.errors import MissionError
+from terrafollow.mission._text import one_line
 from terrafollow.mission.kml import parse_xml
 from terrafollow.mission.model import AltitudeFrame, Mission, Waypoint, make_waypoint
 
@@ -63,7 +64,7 @@ def read_gpx(data: bytes, path: str) -> Mission:
     skipped: list[tuple[str, str]] = []
 
     def several(kind: str, elements: list[ET.Element]) -> MissionError:
-        names = ", ".join(f"'{_name(e)}'" if _name(e) else f"#{k}" for k, e in enumerate(elements, start=1))
+        names = ", ".join(f"'{one_line(_name(e))}'" if _name(e) else f"#{k}" for k, e in enumerate(elements, start=1))
         return MissionError(f"{len(elements)} <{kind}> elements ({names}); keep the one to fly", path=path)
 
     if routes:
@@ -85,7 +86,7 @@ def read_gpx(data: bytes, path: str) -> Mission:
     if not points:
         raise MissionError(f"<{label}> has no <{kind}> points", path=path, location=label)
     route_name = _name(chosen) if chosen is not root else ""
-    what = f"{label} '{route_name}'" if route_name else label
+    what = f"{label} '{one_line(route_name)}'" if route_name else label
     if kind != "wpt":
         skipped += [(f"wpt {k}", f"waypoint ignored: the route is the {what}") for k in range(1, len(wpts) + 1)]
     if kind == "rtept":

@@ -28,7 +28,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from terrafollow.errors import MissionError
-from terrafollow.mission._text import MAX_DOCUMENT_BYTES
+from terrafollow.mission._text import MAX_DOCUMENT_BYTES, one_line
 from terrafollow.mission.model import AltitudeFrame, Mission, Waypoint, make_waypoint
 
 _ALTITUDE_MODES = {
@@ -167,7 +167,7 @@ def read_kml(data: bytes, path: str) -> Mission:
     placemarks = [e for e in root.iter() if _local(e.tag) == "Placemark"]
     labelled = []
     for k, placemark in enumerate(placemarks, start=1):
-        name = _text(_child(placemark, "name"))
+        name = one_line(_text(_child(placemark, "name")))
         labelled.append((f"Placemark '{name}'" if name else f"Placemark #{k}", placemark))
 
     line_marks = [(label, pm, [g for g in pm.iter() if _local(g.tag) in _LINE_TAGS]) for label, pm in labelled]
