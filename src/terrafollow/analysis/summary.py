@@ -72,3 +72,17 @@ def format_comparison(without: FlightMetrics, with_: FlightMetrics,
     else:
         lines.append("without adjustment the vehicle never goes below the ground")
     return "\n".join(lines)
+
+
+def metric_table(metrics: list[FlightMetrics] | tuple[FlightMetrics, ...]) -> list[tuple[str, str, list[str], list[str]]]:
+    """The rows ``format_metrics`` prints, for several flights side by side.
+
+    Each row: (label, unit, the value of each flight formatted as printed, the difference of each
+    later flight from the first as in ``format_comparison``: relative for distances, time and
+    energy, absolute otherwise).
+    """
+    rows = []
+    for label, attr, unit, fmt in _ROWS:
+        values = [getattr(m, attr) for m in metrics]
+        rows.append((label, unit, [fmt.format(v) for v in values], [_diff(attr, values[0], v) for v in values[1:]]))
+    return rows

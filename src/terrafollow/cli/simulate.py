@@ -1,7 +1,8 @@
 """``terrafollow simulate``: fly a mission over a DEM in simulation; log, metrics, figures.
 
 Writes into ``--out``: ``log.csv`` (one row per 200 ms, see ``terrafollow.sim.log.COLUMNS``),
-``metrics.json``, the paper's Figure 8/10 analogues (``altitude.png``, ``error_hist.png``,
+``metrics.json``, ``report.html`` (unless ``--no-report``: map, profiles, metrics, inputs; see
+``terrafollow report``), the paper's Figure 8/10 analogues (``altitude.png``, ``error_hist.png``,
 ``agl_error_hist.png``, ``vertical_speed.png``) and, with ``--compare``, the "without
 adjustment" flight (``log_without.csv``, ``comparison.png``) with where it would have hit the ground.
 Exit 0 when the mission completed without touching the ground, 1 otherwise.
@@ -15,6 +16,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from terrafollow import __version__
 from terrafollow.analysis.figures import save_flight_figures
 from terrafollow.analysis.metrics import flight_metrics, ground_contacts
 from terrafollow.analysis.summary import format_comparison, format_metrics
@@ -31,10 +33,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ceiling", type=float, default=120.0, metavar="M", help="legal ceiling, m AGL (%(default)s)")
     p.add_argument("--max-time", type=float, metavar="S", help="simulated time limit, s (default: from the route length)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.report import DemSpec, load_run, write_report
+
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
     with terrain:
@@ -43,12 +48,14 @@ def run(args: argparse.Namespace) -> int:
         without = (simulate(terrain, mission, params, vehicle, adjust=False, max_time_s=args.max_time,
                             seed=args.seed, progress=progress) if args.compare else None)
         datum = terrain.vertical_datum.value if hasattr(terrain.vertical_datum, "value") else str(terrain.vertical_datum)
+        dem = DemSpec.of(terrain, args.dem_crs, args.vertical_datum)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     result.log.write_csv(out / "log.csv")
     metrics = flight_metrics(result.log, agl, args.ceiling)
     report = {"mission": mission.path, "target_agl_m": agl, "completed": result.completed,
-              "controller": asdict(params), "vehicle": asdict(vehicle), "metrics": asdict(metrics)}
+              "controller": asdict(params), "vehicle": asdict(vehicle), "metrics": asdict(metrics),
+              "dem": dem.to_json(), "datum": datum, "ceiling_agl_m": args.ceiling, "software": f"terrafollow {__version__}"}
     print(f"mission {mission.path}: {len(mission.waypoints)} waypoints, {mission.length_m:.0f} m; "
           f"wanted AGL {agl:g} m; heights in {datum}")
     print(format_metrics(metrics, title="With terrain following"))
@@ -67,5 +74,10 @@ def run(args: argparse.Namespace) -> int:
         paths = save_flight_figures(result.log, out, agl, params.max_v_ver_mps,
                                     without_log=None if without is None else without.log, datum=datum)
         print("figures: " + ", ".join(str(p) for p in paths))
+    if not args.no_report:
+        runs = [load_run(out, label="with terrain following" if without is not None else None)]
+        if without is not None:
+            runs.append(load_run(out / "log_without.csv", label="without adjustment"))
+        print(f"report: {write_report(runs, out / 'report.html')}")
     print(f"log: {out / 'log.csv'}; metrics: {out / 'metrics.json'}")
     return 0 if result.completed and not touched else 1
