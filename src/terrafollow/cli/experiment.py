@@ -4,12 +4,15 @@
 true AGL error) for each look-ahead distance, one batched simulation.
 ``adjustment``: Tables 2 and 4, horizontal and vertical distance, flight time and energy
 without adjustment (altitude held from take-off, as a plain autopilot) and with it.
+Both write ``report.html`` (unless ``--no-report``): for ``adjustment`` the two flights side by
+side, for ``look-ahead`` the flight at the best distance beside the one at ``--look-ahead``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +28,7 @@ from terrafollow.analysis.figures import comparison_figure
 from terrafollow.analysis.metrics import ground_contacts
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
+from terrafollow.sim.simulator import simulate
 
 
 def _distances(text: str) -> np.ndarray:
@@ -49,6 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         q = kinds.add_parser(name, help=helptext)
         add_flight_arguments(q)
         q.add_argument("--out", type=Path, default=Path(f"out/experiment-{name}"), help="output folder (%(default)s)")
+        q.add_argument("--no-report", action="store_true", help="skip the HTML report")
         if name == "look-ahead":
             q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
                            help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
@@ -72,6 +77,14 @@ def run(args: argparse.Namespace) -> int:
             csv_path = write_rows_csv(rows, args.out / "look_ahead.csv")
             tail = (f"lowest error std: look-ahead {best.look_ahead_m:g} m ({best.error_std_m:.3f} m)"
                     if best else "no run completed")
+            if best is not None and not args.no_report:
+                looks = {best.look_ahead_m: "lowest error std", float(params.look_ahead_m): "--look-ahead"}
+                flights = []
+                for look, why in looks.items():
+                    p = replace(params, look_ahead_m=look)
+                    flights.append((f"look-ahead {look:g} m ({why})", p,
+                                    simulate(terrain, mission, p, vehicle, seed=args.seed, progress=progress)))
+                _report(args, terrain, setup, flights)
         else:
             exp = adjustment_experiment(terrain, mission, params, vehicle, seed=args.seed, progress=progress)
             table = adjustment_markdown(exp.rows)
@@ -79,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
             contacts = ground_contacts(exp.without.log)
             fig = comparison_figure(exp.with_.log, exp.without.log, agl)
             fig.savefig(args.out / "comparison.png")
+            if not args.no_report:
+                _report(args, terrain, setup, [("with adjustment", params, exp.with_),
+                                               ("without adjustment", params, exp.without)])
             tail = (f"without adjustment the vehicle would hit the ground {len(contacts)} time(s), first at "
                     f"{contacts[0].distance_m:.0f} m along the route ({contacts[0].lat_deg:.6f}, {contacts[0].lon_deg:.6f})"
                     if contacts else "without adjustment the vehicle never goes below the ground")
@@ -87,3 +103,12 @@ def run(args: argparse.Namespace) -> int:
     print(tail)
     print(f"written: {csv_path}, {args.out / 'table.md'}")
     return 0
+
+
+def _report(args: argparse.Namespace, terrain, setup, flights: list) -> None:
+    """Write report.html of ``flights``: (label, ControllerParams, SimulationResult) each."""
+    from terrafollow.report import simulated_run, write_report
+
+    runs = [simulated_run(label, result, terrain, setup.mission, params, setup.vehicle, crs=args.dem_crs,
+                          vertical_datum=args.vertical_datum) for label, params, result in flights]
+    print(f"report: {write_report(runs, args.out / 'report.html', terrain=terrain)}")

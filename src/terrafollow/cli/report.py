@@ -35,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _dem_spec(args: argparse.Namespace):
+def dem_spec(args: argparse.Namespace):
+    """The DemSpec --dem/--dem-crs/--vertical-datum/--smooth-m describe, or None without --dem."""
     from terrafollow.cli.common import BUILTIN_WORD
     from terrafollow.report import DemSpec
     from terrafollow.terrain import BUILTIN_NAME
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     if agl is None and mission is not None:
         alts = {w.alt_m for w in mission.waypoints if w.alt_frame is AltitudeFrame.TERRAIN and w.alt_m}
         agl = alts.pop() if len(alts) == 1 else None
-    dem = _dem_spec(args)
+    dem = dem_spec(args)
     labels = args.label + [None] * (len(args.runs) - len(args.label))
     runs = [load_run(path, label=label, target_agl_m=agl, mission=mission, dem=dem, ceiling_agl_m=args.ceiling)
             for path, label in zip(args.runs, labels)]

@@ -6,6 +6,6 @@ time) for one or several runs; ``load_run(path)`` reads a run from what simulate
 """
 
 from terrafollow.report.page import build_report, write_report
-from terrafollow.report.run import DemSpec, Run, load_run
+from terrafollow.report.run import DemSpec, Run, load_run, simulated_run
 
-__all__ = ["DemSpec", "Run", "build_report", "load_run", "write_report"]
+__all__ = ["DemSpec", "Run", "build_report", "load_run", "simulated_run", "write_report"]

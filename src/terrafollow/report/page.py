@@ -240,6 +240,8 @@ def build_report(runs: Sequence[Run], terrain=None, title: str | None = None) ->
     """The report page of ``runs`` as an HTML string; ``terrain`` (open) draws the hillshade and DEM table."""
     if not runs:
         raise ValueError("build_report needs at least one run")
+    for r in runs:
+        r.metrics  # noqa: B018 - raises ConfigurationError, naming the log, where the wanted AGL is unknown
     frame = _frame(runs)
     views = [RunView(r, k, frame) for k, r in enumerate(runs)]
     mission = runs[0].mission

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +67,7 @@ class Run:
 
     label: str
     log: FlightLog
-    target_agl_m: float
+    target_agl_m: float | None
     ceiling_agl_m: float = LEGAL_CEILING_AGL_M
     source: str = ""
     mission: Mission | None = None
@@ -97,6 +97,8 @@ class Run:
     @property
     def metrics(self) -> FlightMetrics:
         """``analysis.metrics.flight_metrics`` of the mission leg: the figures ``simulate`` prints."""
+        if self.target_agl_m is None:
+            raise ConfigurationError(f"{self.source}: the log does not record the wanted AGL; give it (--agl)")
         return flight_metrics(self.leg_log, self.target_agl_m, self.ceiling_agl_m)
 
     @property
@@ -160,7 +162,8 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
 
     Keyword arguments fill in (and, where given, replace) what the run's own metadata says; each
     replacement is listed in ``Run.notes``. Raises ``TerrafollowError`` naming the file when the
-    log is unreadable, and ``ConfigurationError`` when the wanted AGL is known from nowhere.
+    log is unreadable. A run whose wanted AGL is known from nowhere loads (its track can be
+    exported) but has no metrics (``ConfigurationError``).
     """
     path = Path(path)
     log_path = _find_log(path)
@@ -188,8 +191,6 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
     recorded_dem = DemSpec(**meta["dem"]) if isinstance(meta.get("dem"), dict) else None
     dem = given("DEM", dem, recorded_dem)
     agl = given("wanted AGL (m)", target_agl_m, meta.get("target_agl_m"))
-    if agl is None:
-        raise ConfigurationError(f"{log_path}: the log does not record the wanted AGL; give it (--agl)")
     ceiling = given("AGL ceiling (m)", ceiling_agl_m, meta.get("ceiling_agl_m"))
     leg = None
     if "state" in extra:
@@ -200,11 +201,29 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
             notes.append(f"metrics over the {int(np.sum(leg))} mission-leg rows (state '{FOLLOW_STATE}') "
                          f"of {len(log)}")
     datum = str(meta.get("datum") or "DEM datum")
-    return Run(label=label or (path.name if path.is_dir() else log_path.stem), log=log, target_agl_m=float(agl),
+    return Run(label=label or (path.name if path.is_dir() else log_path.stem), log=log,
+               target_agl_m=None if agl is None else float(agl),
                ceiling_agl_m=float(ceiling if ceiling is not None else LEGAL_CEILING_AGL_M), source=str(log_path),
                mission=mission, dem=dem, datum=datum, controller=dict(meta.get("controller") or {}),
                vehicle=dict(meta.get("vehicle") or {}), software=str(meta.get("software") or ""),
                completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None, leg=leg, extra=extra, notes=tuple(notes))
+
+
+def simulated_run(label: str, result, terrain: Terrain, mission: Mission, params, vehicle, *,
+                  ceiling_agl_m: float = LEGAL_CEILING_AGL_M, source: str = "simulation (log not written)",
+                  crs: str | None = None, vertical_datum: str | None = None) -> Run:
+    """A :class:`Run` of a ``sim.simulate`` result (``SimulationResult``) flown over the open ``terrain``.
+
+    ``params``/``vehicle``: the ``ControllerParams``/``VehicleParams`` it was flown with; ``crs`` and
+    ``vertical_datum``: the options the terrain was opened with (recorded so it can be reopened).
+    """
+    import terrafollow
+
+    return Run(label=label, log=result.log, target_agl_m=float(np.ravel(params.target_agl_m)[0]),
+               ceiling_agl_m=ceiling_agl_m, source=source, mission=mission,
+               dem=DemSpec.of(terrain, crs, vertical_datum), datum=terrain.vertical_datum.value,
+               controller=asdict(params), vehicle=asdict(vehicle), software=f"terrafollow {terrafollow.__version__}",
+               completed=bool(result.completed))
 
 
 def common_dem(runs: Sequence[Run]) -> DemSpec | None:
