@@ -236,3 +236,62 @@ def test_config_refuses_a_budget_that_cannot_carry_a_block():
         TerrainServiceConfig(budget_bytes_per_s=0.0)
     with pytest.raises(ConfigurationError):
         TerrainServiceConfig(burst_bytes=10)
+
+
+def test_the_autopilot_model_interpolates_what_grid_heights_predicts(mulhacen_dem):
+    """Served over the wire into the AP_Terrain model, the grid gives at any point the height
+    ``grid_heights_m`` predicts (the function ``plan --frame terrain`` relies on)."""
+    from terrafollow.link.ap_terrain import ApTerrain
+    from terrafollow.terrain.ap_grid import grid_heights_m
+    from terrafollow.terrain.egm96 import ardupilot_sampler
+
+    gcs, gcs_wire = endpoint(255)
+    ap, _ = endpoint(1)
+    svc = TerrainService.from_terrain(mulhacen_dem, TerrainServiceConfig(budget_bytes_per_s=1e6, burst_bytes=10**5),
+                                      log=lambda _: None)
+    apt = ApTerrain(100)
+    for msg in apt.tick(0.0, *MULHACEN, ap.conn.mav):
+        svc.handle(msg)
+    svc.pump(gcs)
+    for msg in gcs_wire.messages():
+        apt.handle(msg, ap.conn.mav, *MULHACEN)
+    block = grid_position(*MULHACEN, 100).block()
+    rng = np.random.default_rng(1)
+    lat0, lon0 = block.point_latlon(0, 0)
+    lat1, lon1 = block.point_latlon(24, 28)
+    lat = rng.uniform(lat0, lat1, 200)
+    lon = rng.uniform(lon0, lon1, 200)
+    expected, ok = grid_heights_m(ardupilot_sampler(mulhacen_dem)[0], lat, lon, 100)
+    got = np.array([apt.height_amsl(a, b) for a, b in zip(lat, lon)], float)
+    assert ok.all() and np.abs(got - expected).max() < 1e-6
+    assert apt.statistics() == (0, 56)
+
+
+def test_ridge_points_keep_the_terrain_frame_route_above_the_dem(mulhacen_dem, missions_dir):
+    """Over the Mulhacen summit a 100 m grid cuts the ridge by tens of metres; with the extra points the
+    route flown on ArduPilot's grid stays within the threshold of the wanted AGL over the DEM (or above
+    it where the grid is above the DEM), and a finer grid needs fewer points."""
+    from terrafollow.mission import load_mission
+    from terrafollow.terrain.ap_grid import _densify, grid_heights_m, ridge_points
+    from terrafollow.terrain.egm96 import ardupilot_sampler
+
+    sample = ardupilot_sampler(mulhacen_dem)[0]
+    m = load_mission(missions_dir / "mulhacen_mountain.kml")
+    lat = np.array([w.lat_deg for w in m.waypoints])
+    lon = np.array([w.lon_deg for w in m.waypoints])
+    counts = {}
+    for spacing in (30, 100):
+        pts = ridge_points(sample, lat, lon, 40.0, spacing, threshold_m=3.0, step_m=5.0)
+        counts[spacing] = sum(p.route_index is None for p in pts)
+        s_lat, s_lon, s_along, _, vertices = _densify(lat, lon, 5.0)
+        dem, _ = sample(s_lat, s_lon)
+        grid, _ = grid_heights_m(sample, s_lat, s_lon, spacing)
+        knots = {float(s_along[v]): 40.0 for v in vertices}
+        knots.update({p.along_m: p.alt_terrain_m for p in pts})
+        xs = np.array(sorted(knots))
+        flown_agl = grid + np.interp(s_along, xs, [knots[x] for x in xs]) - dem
+        plain_agl = grid + 40.0 - dem
+        assert np.abs(flown_agl - 40.0 - np.maximum(grid - dem, 0.0)).max() <= 3.0 + 1e-6
+        if spacing == 100:
+            assert plain_agl.min() < 40.0 - 15.0          # the summit ridge is cut without them
+    assert 0 < counts[30] < counts[100]

@@ -142,6 +142,11 @@ class TerrainService:
         return sum(bin(m).count("1") for m in self._queue.values())
 
     @property
+    def pending_checks(self) -> int:
+        """TERRAIN_CHECKs sent and not yet answered."""
+        return len(self._checks)
+
+    @property
     def last_report(self) -> TerrainReport | None:
         return self.stats.reports[-1] if self.stats.reports else None
 

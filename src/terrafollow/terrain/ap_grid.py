@@ -254,7 +254,8 @@ class RidgePoint:
     ``route_index``: None for a new waypoint, inserted on leg ``leg`` (between route points leg and
     leg + 1); else the route point whose terrain-frame altitude must be raised. ``along_m``: distance
     along the route; ``dem_m``, ``grid_m``: DEM height and the autopilot's grid height there (m, the
-    datum of ``sample``); ``alt_terrain_m``: the terrain-frame altitude to give it (AGL + shortfall).
+    datum of ``sample``); ``alt_terrain_m``: the terrain-frame altitude to give it: AGL + the shortfall
+    there (AGL alone for a point that only ends a correction).
     """
 
     leg: int
@@ -276,9 +277,12 @@ def ridge_points(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, 
     Where the DEM rises above the grid's bilinear surface between grid points (a ridge narrower than
     ``spacing_m``) it flies lower than wanted by shortfall(s) = max(0, DEM(s) - grid(s)). The route is
     sampled every ``step_m``; route points start with no correction; while some sample's shortfall
-    exceeds the correction interpolated between the current waypoints by more than ``threshold_m``,
-    the worst sample gets its shortfall as correction (a new waypoint, or a raised route point when
-    it is one): a Douglas-Peucker-style refinement that adds points only where a ridge is cut.
+    differs from the correction interpolated between the current waypoints by more than
+    ``threshold_m`` (too low over a ridge, or raised too far beside one), the worst sample gets its
+    shortfall as correction (a new waypoint, or a raised route point when it is one): a
+    Douglas-Peucker-style refinement that adds points only around the ridges the grid cuts. The
+    route then flies within ``threshold_m`` of ``agl_m`` above the DEM wherever the grid is below
+    the DEM, and higher where the grid is above it (valleys narrower than the spacing), as before.
     Raises OutsideCoverageError where the DEM or the grid points around the route are not covered.
     """
     s = check_spacing(spacing_m)
@@ -300,7 +304,7 @@ def ridge_points(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, 
     correction = {int(v): 0.0 for v in vertices}
     while True:
         knots = np.array(sorted(correction))
-        excess = shortfall - np.interp(s_along, s_along[knots], [correction[k] for k in knots])
+        excess = np.abs(shortfall - np.interp(s_along, s_along[knots], [correction[k] for k in knots]))
         worst = int(np.argmax(excess))
         if excess[worst] <= threshold_m:
             break
@@ -308,7 +312,7 @@ def ridge_points(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, 
     route_index = {int(v): i for i, v in enumerate(vertices)}
     return [RidgePoint(int(s_leg[i]), route_index.get(i), float(s_lat[i]), float(s_lon[i]), float(s_along[i]),
                        float(dem[i]), float(grid[i]), float(agl_m + c))
-            for i, c in sorted(correction.items()) if c > 0.0]
+            for i, c in sorted(correction.items()) if i not in route_index or c > 0.0]
 
 
 def _densify(lat: NDArray[np.float64], lon: NDArray[np.float64], step_m: float):
