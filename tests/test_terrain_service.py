@@ -295,3 +295,59 @@ def test_ridge_points_keep_the_terrain_frame_route_above_the_dem(mulhacen_dem, m
         if spacing == 100:
             assert plain_agl.min() < 40.0 - 15.0          # the summit ridge is cut without them
     assert 0 < counts[30] < counts[100]
+
+
+def test_ap_terrain_model_asks_for_the_grids_sitl_asked_for_on_the_mulhacen_route(mulhacen_dem, missions_dir):
+    """Flying the 6.19 km Mulhacen route at 10 m/s with TERRAIN_SPACING 100, the AP_Terrain model asks for
+    17 grids, 952 blocks: what the ground-station script served ArduCopter SITL on the same route
+    (../shared/data/sitl/README.md, mulhacen_ardupilot_native_*); each new grid is served within the
+    bound of one request per 2 s (56 blocks) plus its bytes at 2880 B/s."""
+    from terrafollow.geodesy import GEOD
+    from terrafollow.link.ap_terrain import ApTerrain
+    from terrafollow.mission import load_mission
+
+    m = load_mission(missions_dir / "mulhacen_mountain.kml")
+    lat = [w.lat_deg for w in m.waypoints]
+    lon = [w.lon_deg for w in m.waypoints]
+    clock = Clock()
+    gcs, gcs_wire = endpoint(255)
+    ap, ap_wire = endpoint(1)
+    svc = TerrainService.from_terrain(mulhacen_dem, TerrainServiceConfig(budget_bytes_per_s=2880.0),
+                                      log=lambda _: None, clock=clock)
+    apt = ApTerrain(100)
+    apt.home = (lat[0], lon[0])
+    apt.set_mission(list(zip(lat, lon)))
+    legs = [GEOD.inv(lon[i], lat[i], lon[i + 1], lat[i + 1]) for i in range(len(lat) - 1)]
+    pending_since, stretches, most_queued, asked_at, latency = None, [], 0, None, []
+    for leg, (az, _, length) in enumerate(legs):
+        for d in np.arange(0.0, length, 10.0):           # one MSG_TERRAIN slot per second at 10 m/s
+            lo, la, _ = GEOD.fwd(lon[leg], lat[leg], az, d)
+            for msg in apt.tick(clock.t, la, lo, ap.conn.mav):
+                ap.send(msg)
+            pending = apt.statistics()[0]
+            if pending and pending_since is None:
+                pending_since = clock.t
+            if not pending and pending_since is not None:
+                stretches.append(clock.t - pending_since)
+                pending_since = None
+            for _ in range(100):
+                for msg in ap_wire.messages():
+                    if svc.handle(msg) and msg.get_type() == "TERRAIN_REQUEST":
+                        asked_at = clock.t
+                most_queued = max(most_queued, svc.queued_blocks)
+                svc.pump(gcs)
+                if asked_at is not None and svc.queued_blocks == 0:
+                    latency.append(clock.t - asked_at)
+                    asked_at = None
+                for msg in gcs_wire.messages():
+                    apt.handle(msg, ap.conn.mav, la, lo)
+                clock.t += 0.01
+    assert svc.stats.blocks_sent == 952 and svc.stats.blocks_resent == 0 and svc.stats.blocks_uncovered == 0
+    assert apt.statistics()[0] == 0
+    # every request (<= 56 blocks: 1.07 s of bytes at the budget) is served before the autopilot may send
+    # the next one (2 s), so the autopilot, not the link, sets the pace
+    assert most_queued <= 56 and len(latency) == svc.stats.requests
+    assert max(latency) <= 56 * TERRAIN_DATA_FRAME_BYTES / 2880.0 + 0.02
+    # the longest stretch with blocks pending is the mission prefetch before take-off (measured 27 s:
+    # 11 grids at one request per 2 s, and re-requests of grids the 12-grid cache evicted meanwhile)
+    assert max(stretches) <= 30.0
