@@ -25,7 +25,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from terrafollow.geodesy import GEOD
-from terrafollow.link.ap_terrain import ApTerrain
+from terrafollow.link.emulator.ap_terrain import ApTerrain
 from terrafollow.link.mav import Endpoint, mavlink
 from terrafollow.link.terrain_service import SERIAL_57600_BYTES_PER_S, TerrainService, TerrainServiceConfig
 from terrafollow.mission import load_mission

@@ -241,7 +241,7 @@ def test_config_refuses_a_budget_that_cannot_carry_a_block():
 def test_the_autopilot_model_interpolates_what_grid_heights_predicts(mulhacen_dem):
     """Served over the wire into the AP_Terrain model, the grid gives at any point the height
     ``grid_heights_m`` predicts (the function ``plan --frame terrain`` relies on)."""
-    from terrafollow.link.ap_terrain import ApTerrain
+    from terrafollow.link.emulator.ap_terrain import ApTerrain
     from terrafollow.terrain.ap_grid import grid_heights_m
     from terrafollow.terrain.egm96 import ardupilot_sampler
 
@@ -303,7 +303,7 @@ def test_ap_terrain_model_asks_for_the_grids_sitl_asked_for_on_the_mulhacen_rout
     (../shared/data/sitl/README.md, mulhacen_ardupilot_native_*); each new grid is served within the
     bound of one request per 2 s (56 blocks) plus its bytes at 2880 B/s."""
     from terrafollow.geodesy import GEOD
-    from terrafollow.link.ap_terrain import ApTerrain
+    from terrafollow.link.emulator.ap_terrain import ApTerrain
     from terrafollow.mission import load_mission
 
     m = load_mission(missions_dir / "mulhacen_mountain.kml")

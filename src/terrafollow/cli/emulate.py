@@ -42,6 +42,16 @@ def parse_params(items: list[str]) -> dict[str, float]:
     return out
 
 
+def _terrain_mission(args: argparse.Namespace) -> tuple[tuple[float, float], ...]:
+    if args.terrain_mission is None:
+        return ()
+    if args.terrain_spacing is None:
+        raise ConfigurationError("--terrain-mission needs --terrain-spacing (AP_Terrain emulation)")
+    from terrafollow.mission import load_mission
+
+    return tuple((w.lat_deg, w.lon_deg) for w in load_mission(args.terrain_mission).waypoints)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="run a MAVLink vehicle emulator (ArduCopter GUIDED subset) to try `fly`",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -59,6 +69,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help=f"ArduPilot parameter override, ArduPilot units; known: {', '.join(sorted(ARDUCOPTER_DEFAULTS))}")
     p.add_argument("--signing-key", metavar="HEX|PASSPHRASE", help="MAVLink 2 signing: reject unsigned messages")
+    p.add_argument("--terrain-spacing", type=int, metavar="M",
+                   help="emulate AP_Terrain with this TERRAIN_SPACING: ask the ground station for terrain "
+                        "(TERRAIN_REQUEST at 1 Hz, TERRAIN_REPORT), e.g. from `terrafollow serve-terrain`")
+    p.add_argument("--terrain-mission", metavar="PATH",
+                   help="with --terrain-spacing: the mission whose waypoints AP_Terrain prefetches terrain for")
     g = p.add_argument_group("fault injection (times: vehicle s after the first velocity setpoint)")
     g.add_argument("--loss", type=float, default=0.0, metavar="FRACTION", help="drop this share of messages both ways")
     g.add_argument("--delay", type=float, default=0.0, metavar="S", help="delay every outgoing message")
@@ -108,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
                                 home_alt_m=float(home_alt), speedup=args.speedup, prearm_delay_s=args.prearm_delay,
                                 params=parse_params(args.param), airborne_agl_m=args.airborne,
                                 signing_key=signing_key(args.signing_key) if args.signing_key else None,
-                                faults=Faults(**faults))
+                                faults=Faults(**faults), terrain_spacing_m=args.terrain_spacing,
+                                terrain_mission=_terrain_mission(args))
         ground = terrain.height_m if terrain is not None else None
         emu = Emulator(config, ground=ground)
         print(f"emulating ArduCopter (system 1) on {args.listen}, home {home_lat:.7f}, {home_lon:.7f} at "

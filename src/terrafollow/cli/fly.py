@@ -52,6 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--signing-key", metavar="HEX|PASSPHRASE",
                    help="MAVLink 2 signing key: 64 hex digits, or a passphrase (sha256, as MAVProxy)")
     g.add_argument("--source-system", type=int, default=255, help="our MAVLink system id (%(default)s)")
+    g.add_argument("--serve-terrain", action="store_true",
+                   help="also answer the autopilot's TERRAIN_REQUESTs from --dem (as `terrafollow serve-terrain`)")
+    g.add_argument("--terrain-budget", type=float, default=2880.0, metavar="BYTES_PER_S",
+                   help="link bytes per second for TERRAIN_DATA with --serve-terrain (%(default)g)")
     g.add_argument("--speedup", type=float, default=1.0,
                    help="only against `terrafollow emulate --speedup K`: same K; refused if the vehicle clock disagrees")
     s = p.add_argument_group("safety limits")
@@ -111,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
                            log_path=log, tlog_path=tlog, heartbeat_timeout_s=args.heartbeat_timeout,
                            arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
-                           max_time_s=args.max_time, speedup=args.speedup, source_system=args.source_system)
+                           max_time_s=args.max_time, speedup=args.speedup, source_system=args.source_system,
+                           serve_terrain=args.serve_terrain, terrain_budget_bytes_per_s=args.terrain_budget)
         result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "

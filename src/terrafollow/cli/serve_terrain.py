@@ -78,13 +78,11 @@ def run(args: argparse.Namespace) -> int:
             raise LinkError(f"{args.connect}: {exc}") from None
         finally:
             ep.close()
-            s = service.stats
-            log(f"served {s.blocks_sent} blocks ({s.blocks_resent} again), {s.bytes_sent} bytes, for {s.requests} "
-                f"requests; {s.blocks_uncovered} blocks outside the DEM not sent")
+            log(service.summary())
 
 
 def _serve(ep, service, args: argparse.Namespace, log, start: float) -> int:
-    from terrafollow.link.mav import command_long, mavlink
+    from terrafollow.link.mav import mavlink
 
     next_heartbeat = 0.0
     interval_asked = False
@@ -97,7 +95,7 @@ def _serve(ep, service, args: argparse.Namespace, log, start: float) -> int:
         for msg in ep.recv_all():
             if msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS and not interval_asked:
                 ep.target_system, ep.target_component = msg.get_srcSystem(), msg.get_srcComponent()
-                command_long(ep, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_TERRAIN_REQUEST, 1e6)
+                service.ask_for_requests(ep)
                 interval_asked = True
                 log(f"autopilot {ep.target_system}: asked for its terrain requests once a second")
             service.handle(msg)

@@ -22,6 +22,8 @@ class FlyConfig:
         ``max_v_hor_mps`` is capped at ``speed_margin`` x the vehicle's lean-limited top speed.
     limits: hard limits on every command (``max_horizontal_mps`` is also capped as above).
     altitude_source: "relative" (DEM at home + autopilot relative altitude) or "amsl".
+    serve_terrain: also answer the autopilot's TERRAIN_REQUESTs from the DEM (``link.terrain_service``),
+        spending at most ``terrain_budget_bytes_per_s`` of the link (vehicle seconds).
     """
 
     connect: str
@@ -48,6 +50,8 @@ class FlyConfig:
     speedup: float = 1.0
     source_system: int = 255
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    serve_terrain: bool = False
+    terrain_budget_bytes_per_s: float = 2880.0
 
     def __post_init__(self) -> None:
         if self.altitude_source not in ("relative", "amsl"):

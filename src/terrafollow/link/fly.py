@@ -67,12 +67,15 @@ class _Flight:
         self.speed_mps: float | None = None
         self.ground_home_m = math.nan
         self.limits = config.limits
+        self.terrain_service = None
 
     # -------------------------------------------------------------- top level
     def run(self) -> FlyResult:
         code, reason = EXIT_COMPLETE, "mission complete"
         try:
             self.session.connect()
+            if self.config.serve_terrain:
+                self._serve_terrain()
             self._prepare()
             self._control_loop()
             if self.config.land:
@@ -88,11 +91,24 @@ class _Flight:
             self.recorder.close()
             if self.session.ep is not None:
                 self.session.ep.close()
+        if self.terrain_service is not None:
+            self.out(self.terrain_service.summary())
         self.out(f"terrafollow fly: exit {code}: {reason}")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, self.speed_mps,
                          self.config.log_path, self.config.tlog_path)
 
     # -------------------------------------------------------------- set-up
+    def _serve_terrain(self) -> None:
+        """The terrain service as a session component: it answers TERRAIN_REQUEST during the whole session."""
+        from terrafollow.link.terrain_service import TerrainService, TerrainServiceConfig
+
+        s = self.session
+        service = TerrainService.from_terrain(self.terrain, TerrainServiceConfig(self.config.terrain_budget_bytes_per_s),
+                                              log=self.out, clock=s.now)
+        s.components.append(service)
+        service.ask_for_requests(s.ep)
+        self.terrain_service = service
+
     def _prepare(self) -> None:
         cfg, s = self.config, self.session
         s.request_telemetry()

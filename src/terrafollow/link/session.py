@@ -11,6 +11,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from terrafollow.errors import LinkError
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS
@@ -19,6 +20,15 @@ from terrafollow.link.mav import GUIDED, MAV_RESULT_NAMES, MODE_NAMES, Endpoint,
 from terrafollow.link.outcome import EXIT_PREFLIGHT_REFUSED, FlightStop
 
 Printer = Callable[[str], None]
+
+
+class SessionComponent(Protocol):
+    """A service riding on the session (the terrain service): sees every message from the autopilot
+    and may send after each read of the socket."""
+
+    def handle(self, msg: mavlink.MAVLink_message) -> bool: ...
+
+    def pump(self, ep: Endpoint) -> int: ...
 
 
 def mode_name(mode: int | None) -> str:
@@ -67,6 +77,7 @@ class Session:
         self._wall0 = time.monotonic()
         self._last_gcs_heartbeat = -math.inf
         self._boot_wall: list[tuple[float, int]] = []
+        self.components: list[SessionComponent] = []
 
     def now(self) -> float:
         """Vehicle-clock seconds since the session began."""
@@ -89,6 +100,10 @@ class Session:
             if msg.get_srcSystem() != self.ep.target_system:
                 continue
             self._take(msg, now)
+            for component in self.components:
+                component.handle(msg)
+        for component in self.components:
+            component.pump(self.ep)
 
     def _take(self, msg, now: float) -> None:
         tel = self.tel

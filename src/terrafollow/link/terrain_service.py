@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from terrafollow.errors import ConfigurationError
-from terrafollow.link.mav import Endpoint, mavlink
+from terrafollow.link.mav import Endpoint, command_long, mavlink
 from terrafollow.terrain.ap_grid import (BLOCKS_PER_GRID, FULL_MASK, GRID_SIZE_X, GRID_SIZE_Y, MAVLINK_SIZE, GridBlock,
                                          HeightSampler, gridbit_origin, grid_heights_m, to_int16_m)
 
@@ -155,6 +155,12 @@ class TerrainService:
         h, ok = grid_heights_m(self.sample, np.array([lat_deg]), np.array([lon_deg]), spacing_m)
         return float(h[0]) if ok[0] else None
 
+    def summary(self) -> str:
+        """One line: what was served."""
+        s = self.stats
+        return (f"terrain: served {s.blocks_sent} blocks ({s.blocks_resent} again), {s.bytes_sent} bytes, for "
+                f"{s.requests} requests; {s.blocks_uncovered} blocks outside the DEM not sent")
+
     # ------------------------------------------------------------------ messages in
     def handle(self, msg: mavlink.MAVLink_message) -> bool:
         """Take a received message; True if it was TERRAIN_REQUEST or TERRAIN_REPORT."""
@@ -234,10 +240,18 @@ class TerrainService:
         if ours is None:
             self.log(f"terrain: check {at}: autopilot {rep.terrain_height_m:.1f} m; the DEM does not cover it")
         else:
+            diff = round(rep.terrain_height_m - ours, 1) + 0.0   # no "-0.0"
             self.log(f"terrain: check {at}: autopilot {rep.terrain_height_m:.1f} m, DEM on its grid {ours:.1f} m "
-                     f"(difference {rep.terrain_height_m - ours:+.1f} m)")
+                     f"(difference {diff:+.1f} m)")
 
     # ------------------------------------------------------------------ messages out
+    def ask_for_requests(self, ep: Endpoint, interval_s: float = 1.0) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for TERRAIN_REQUEST and TERRAIN_REPORT: ArduPilot maps them to its
+        MSG_TERRAIN_REQUEST / MSG_TERRAIN_REPORT slots (older firmware: one MSG_TERRAIN slot sending both,
+        in the SRn_EXTRA3 stream), so the autopilot asks even when no other GCS set its stream rates."""
+        for msg_id in (mavlink.MAVLINK_MSG_ID_TERRAIN_REQUEST, mavlink.MAVLINK_MSG_ID_TERRAIN_REPORT):
+            command_long(ep, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_s * 1e6)
+
     def check(self, ep: Endpoint, lat_deg: float, lon_deg: float) -> None:
         """Send TERRAIN_CHECK: the autopilot answers with a TERRAIN_REPORT for that point, compared and logged."""
         lat_e7, lon_e7 = int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7))

@@ -10,6 +10,7 @@ from terrafollow.errors import ConfigurationError
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS
 from terrafollow.link.emulator.faults import Faults
 from terrafollow.link.mav import COPTER_MODES
+from terrafollow.terrain.ap_grid import check_spacing
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,9 @@ class EmulatorConfig:
     airborne_agl_m: start armed, hovering this high above home in ``airborne_mode`` (None: disarmed on
         the ground in STABILIZE).
     step_s: physics step, vehicle seconds.
+    terrain_spacing_m: TERRAIN_SPACING of an emulated AP_Terrain asking the ground station for terrain
+        (TERRAIN_REQUEST, TERRAIN_REPORT); None: TERRAIN_ENABLE 0.
+    terrain_mission: the NAV_WAYPOINT positions (lat, lon degrees) AP_Terrain prefetches terrain for.
     """
 
     listen: str
@@ -38,6 +42,8 @@ class EmulatorConfig:
     signing_key: bytes | None = None
     faults: Faults = Faults()
     step_s: float = 0.05
+    terrain_spacing_m: int | None = None
+    terrain_mission: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
@@ -49,6 +55,8 @@ class EmulatorConfig:
         unknown = sorted(set(self.params) - set(ARDUCOPTER_DEFAULTS))
         if unknown:
             raise ConfigurationError(f"emulator: unknown parameters {unknown}; known: {sorted(ARDUCOPTER_DEFAULTS)}")
+        if self.terrain_spacing_m is not None:
+            check_spacing(self.terrain_spacing_m)
 
 
 GroundFunction = Callable[[float, float], float]

@@ -20,6 +20,7 @@ from terrafollow.link.emulator.faults import FaultInjector
 from terrafollow.link.emulator.guided import GuidedCommands
 from terrafollow.link.emulator.params import ParameterService
 from terrafollow.link.emulator.streams import TelemetryStreams
+from terrafollow.link.emulator.terrain import TerrainProtocol
 from terrafollow.link.emulator.wire import Wire
 
 
@@ -43,6 +44,12 @@ class Emulator:
         for handler in (self.guided, ParameterService(self.copter, self.wire), self.streams):
             handler.install(self.dispatcher)
         self.step_hooks: list[Callable[[], None]] = [self.faults.tick]
+        self.terrain: TerrainProtocol | None = None
+        if config.terrain_spacing_m is not None:
+            self.terrain = TerrainProtocol(self.copter, self.wire, self.streams, config.terrain_spacing_m,
+                                           config.terrain_mission)
+            self.terrain.install(self.dispatcher)
+            self.step_hooks.append(self.terrain.tick)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.error: Exception | None = None

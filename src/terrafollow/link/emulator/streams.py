@@ -8,6 +8,7 @@ on MAV_CMD_REQUEST_MESSAGE / MAV_CMD_GET_HOME_POSITION.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -39,6 +40,13 @@ class TelemetryStreams:
         self._intervals = dict(_DEFAULT_INTERVALS_S)
         self._next_send: dict[int, float] = {}
         self._frozen_gpi: mavlink.MAVLink_message | None = None
+        self._sources: dict[int, tuple[Callable[[], mavlink.MAVLink_message | None], float]] = {}
+
+    def add_stream(self, msg_id: int, encode: Callable[[], mavlink.MAVLink_message | None], interval_s: float) -> None:
+        """Another protocol's periodic message (``encode()`` -> the message, or None when there is none
+        to send), streamed every ``interval_s`` unless MAV_CMD_SET_MESSAGE_INTERVAL changes it."""
+        self._sources[msg_id] = (encode, interval_s)
+        self._intervals[msg_id] = interval_s
 
     def install(self, dispatcher: Dispatcher) -> None:
         dispatcher.on_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._set_interval)
@@ -47,14 +55,14 @@ class TelemetryStreams:
 
     def _set_interval(self, command: int, p: list[float]) -> None:
         msg_id, interval_us = int(p[0]), p[1]
-        if msg_id not in _STREAMABLE:
+        if msg_id not in _STREAMABLE and msg_id not in self._sources:
             self.wire.ack(command, mavlink.MAV_RESULT_FAILED)
             return
         if interval_us < 0:
             self._intervals.pop(msg_id, None)
         elif interval_us == 0:
-            if msg_id in _DEFAULT_INTERVALS_S:
-                self._intervals[msg_id] = _DEFAULT_INTERVALS_S[msg_id]
+            if msg_id in _DEFAULT_INTERVALS_S or msg_id in self._sources:
+                self._intervals[msg_id] = _DEFAULT_INTERVALS_S.get(msg_id) or self._sources[msg_id][1]
             else:
                 self._intervals.pop(msg_id, None)
         else:
@@ -64,7 +72,7 @@ class TelemetryStreams:
 
     def _request(self, command: int, p: list[float]) -> None:
         msg_id = int(p[0]) if command == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_HOME_POSITION
-        msg = self._encode(msg_id) if msg_id in _STREAMABLE else None
+        msg = self._encode(msg_id) if msg_id in _STREAMABLE or msg_id in self._sources else None
         self.wire.ack(command, mavlink.MAV_RESULT_ACCEPTED if msg is not None else mavlink.MAV_RESULT_FAILED)
         if msg is not None:
             self.wire.queue(msg)
@@ -73,6 +81,8 @@ class TelemetryStreams:
         return int(self.copter.t_s * 1000.0) & 0xFFFFFFFF
 
     def _encode(self, msg_id: int) -> mavlink.MAVLink_message | None:
+        if msg_id in self._sources:
+            return self._sources[msg_id][0]()
         c, mav = self.copter, self.wire.mav
         pos = c.position_m
         vel = c.veh.velocity_mps[0]

@@ -90,25 +90,35 @@ class ApTerrain:
         return BLOCKS_PER_GRID * len(self._cache) - loaded, loaded
 
     # ------------------------------------------------------------------ periodic
-    def tick(self, now_s: float, lat_deg: float, lon_deg: float, mav: mavlink.MAVLink,
-             current_height_m: float = 0.0) -> list[mavlink.MAVLink_message]:
-        """One MSG_TERRAIN slot of the stream (``update`` then ``send_request``); ``current_height_m``:
-        the vehicle's height above home, for TERRAIN_REPORT."""
+    def update(self, now_s: float, lat_deg: float, lon_deg: float) -> None:
+        """``AP_Terrain::update`` (1 Hz): home and current position looked up, mission terrain checked."""
         self._now = now_s
         if self.home is not None:
             self.height_amsl(*self.home)
         self.height_amsl(lat_deg, lon_deg)
         self._update_mission()
-        out = [self._report(mav, lat_deg, lon_deg, current_height_m)]
+
+    def request(self, now_s: float, lat_deg: float, lon_deg: float, mav: mavlink.MAVLink) -> mavlink.MAVLink_message | None:
+        """``send_request``'s TERRAIN_REQUEST, or None (asked less than 2 s ago, or nothing missing)."""
+        self._now = now_s
         if now_s - self._last_request_s < REQUEST_INTERVAL_S:
-            return out
+            return None
         request = self._next_request(lat_deg, lon_deg)
-        if request is not None:
-            block, mask = request
-            self._last_request_s = now_s
-            self.requests_sent += 1
-            out.append(mav.terrain_request_encode(block.lat_e7, block.lon_e7, block.spacing_m, mask))
-        return out
+        if request is None:
+            return None
+        block, mask = request
+        self._last_request_s = now_s
+        self.requests_sent += 1
+        return mav.terrain_request_encode(block.lat_e7, block.lon_e7, block.spacing_m, mask)
+
+    def tick(self, now_s: float, lat_deg: float, lon_deg: float, mav: mavlink.MAVLink,
+             current_height_m: float = 0.0) -> list[mavlink.MAVLink_message]:
+        """One 1 Hz slot: ``update``, a TERRAIN_REPORT and the TERRAIN_REQUEST if one is due (what a 4.0
+        firmware's MSG_TERRAIN slot sends); ``current_height_m``: the vehicle's height above home."""
+        self.update(now_s, lat_deg, lon_deg)
+        out = [self.report(mav, lat_deg, lon_deg, current_height_m)]
+        request = self.request(now_s, lat_deg, lon_deg, mav)
+        return out if request is None else out + [request]
 
     def _missing(self, grid: _CachedGrid) -> int:
         return FULL_MASK & ~grid.bitmap
@@ -162,8 +172,8 @@ class ApTerrain:
         return self._next_mission >= len(self.mission)
 
     # ------------------------------------------------------------------ messages
-    def _report(self, mav: mavlink.MAVLink, lat_deg: float, lon_deg: float,
-                current_height_m: float) -> mavlink.MAVLink_message:
+    def report(self, mav: mavlink.MAVLink, lat_deg: float, lon_deg: float,
+               current_height_m: float = 0.0) -> mavlink.MAVLink_message:
         """``send_terrain_report``: spacing 0 and heights 0 while the point or home has no data."""
         pending, loaded = self.statistics()
         here = self.height_amsl(lat_deg, lon_deg)
@@ -192,7 +202,7 @@ class ApTerrain:
             self.data_received += 1
             return []
         if kind == "TERRAIN_CHECK":
-            report = self._report(mav, msg.lat * 1e-7, msg.lon * 1e-7, current_height_m)
+            report = self.report(mav, msg.lat * 1e-7, msg.lon * 1e-7, current_height_m)
             report.lat, report.lon = int(msg.lat), int(msg.lon)
             return [report]
         return []
