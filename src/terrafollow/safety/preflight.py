@@ -343,7 +343,7 @@ def _reaction(speed_mps: float, v_limit_mps: float, limits: PreflightLimits, veh
     return _Reaction(t, x, z)
 
 
-def _ground_within(terrain, s: RouteSamples, ground: NDArray[np.float64], radius_m: float) -> NDArray[np.float64]:
+def conservative_ground(terrain, s: RouteSamples, ground: NDArray[np.float64], radius_m: float) -> NDArray[np.float64]:
     """Highest bilinear DEM height at each sample and at 8 points ``radius_m`` around it, m (K,).
 
     ``Terrain.max_height_m`` bounds every bilinear height of every cell quad in reach, i.e. the
@@ -437,7 +437,7 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
         return _verdict(findings)
 
     ground = np.asarray(terrain.heights_m(s.lat_deg, s.lon_deg, with_mask=True)[0], float)
-    cons = _ground_within(terrain, s, ground, limits.gnss_error_m)
+    cons = conservative_ground(terrain, s, ground, limits.gnss_error_m)
     d = s.distance_m
     lo, hi = int(np.argmin(ground)), int(np.argmax(ground))
     findings.append(_finding(Severity.INFO, "profile",
