@@ -14,7 +14,7 @@ distance along the route. At every sample it must lie in
   ``min_clearance_m`` (default the paper's 5 m tracking-error bound, as ``check``);
 
 both narrowed at each sample by how far the ground between two samples can bulge from their chord
-(a quarter of the local second difference), so that the band also holds between samples.
+(half the local second difference, see ``_bulge_m``), so that the band also holds between samples.
 
 Breakpoints are chosen greedily: from the last waypoint the leg is extended sample by sample while
 a slope exists that stays in the band (the intersection of the slopes allowed by every sample
@@ -213,11 +213,16 @@ def _ground(terrain, s: RouteSamples, what: str) -> NDArray[np.float64]:
 
 
 def _bulge_m(ground: NDArray[np.float64]) -> NDArray[np.float64]:
-    """How far the ground between neighbouring samples can leave their chord, m (K,): |second difference| / 4,
-    taken as the largest of the two intervals touching each sample."""
+    """How far the ground between neighbouring samples can leave their chord, m (K,).
+
+    Bilinear ground along a line is piecewise quadratic with slope kinks at cell edges. A kink of
+    slope change s at fraction f of an interval h leaves the chord by s h f (1 - f) <= s h / 4,
+    while the second differences at the interval's two ends are s h (1 - f) and s h f, the larger
+    at least s h / 2: half the larger second difference bounds it (and a curvature's h^2 g'' / 8).
+    Each sample takes the largest over the intervals touching it."""
     second = np.zeros_like(ground)
     if ground.size >= 3:
-        second[1:-1] = np.abs(ground[2:] - 2.0 * ground[1:-1] + ground[:-2]) / 4.0
+        second[1:-1] = np.abs(ground[2:] - 2.0 * ground[1:-1] + ground[:-2]) / 2.0
     out = second.copy()
     out[1:] = np.maximum(out[1:], second[:-1])
     out[:-1] = np.maximum(out[:-1], second[1:])
@@ -352,7 +357,7 @@ def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
             f"(ground within the {p.gnss_error_m:g} m GNSS error {cons[k]:.1f} m + {p.min_clearance_m:g} m) lies above the "
             f"band {p.agl_m:g} +- {p.tolerance_m:g} m over the ground {g[k]:.1f} m: fly higher or widen the tolerance")
 
-    speed = float(p.speed_mps or mission.default_speed_mps or DEFAULT_SPEED_MPS)
+    speed = float(p.speed_mps or mission.waypoints[1].speed_mps or mission.default_speed_mps or DEFAULT_SPEED_MPS)
     source_speeds = _leg_speeds(mission, speed)
     if p.speed_mps is not None:
         source_speeds = np.full(source_speeds.shape, speed)

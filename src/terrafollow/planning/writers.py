@@ -95,7 +95,7 @@ def write_wpl(planned: PlannedMission, path: str | os.PathLike[str]) -> Path:
 
 
 def write_kml(planned: PlannedMission, path: str | os.PathLike[str]) -> Path:
-    coords = " ".join(f"{lo!r},{la!r},{z:.3f}" for la, lo, z in
+    coords = " ".join(f"{float(lo)!r},{float(la)!r},{z:.3f}" for la, lo, z in
                       zip(planned.waypoint_lat_deg, planned.waypoint_lon_deg, planned.waypoint_alt_m))
     p = planned.params
     text = f"""<?xml version="1.0" encoding="UTF-8"?>
