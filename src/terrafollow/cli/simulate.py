@@ -4,6 +4,9 @@ Writes into ``--out``: ``log.csv`` (one row per 200 ms, see ``terrafollow.sim.lo
 ``metrics.json``, the paper's Figure 8/10 analogues (``altitude.png``, ``error_hist.png``,
 ``agl_error_hist.png``, ``vertical_speed.png``) and, with ``--compare``, the "without
 adjustment" flight (``log_without.csv``, ``comparison.png``) with where it would have hit the ground.
+With ``--auto PLAN`` it flies a planned mission file (``terrafollow plan``) in ArduCopter's AUTO
+mode instead (``terrafollow.sim.auto``: straight-line waypoint navigation, no real-time terrain
+following); ``--agl`` is then the wanted height the metrics measure against.
 Exit 0 when the mission completed without touching the ground, 1 otherwise.
 """
 
@@ -19,6 +22,8 @@ from terrafollow.analysis.figures import save_flight_figures
 from terrafollow.analysis.metrics import flight_metrics, ground_contacts
 from terrafollow.analysis.summary import format_comparison, format_metrics
 from terrafollow.cli._options import add_flight_arguments, open_flight
+from terrafollow.errors import ConfigurationError
+from terrafollow.sim.auto import simulate_auto
 from terrafollow.sim.simulator import simulate
 
 
@@ -31,15 +36,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ceiling", type=float, default=120.0, metavar="M", help="legal ceiling, m AGL (%(default)s)")
     p.add_argument("--max-time", type=float, metavar="S", help="simulated time limit, s (default: from the route length)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--auto", type=Path, metavar="PLAN",
+                   help="fly this planned mission in AUTO (waypoint navigation) instead of following terrain")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.auto is not None:
+        if args.mission is not None or args.compare:
+            raise ConfigurationError("--auto PLAN flies the planned file: give neither --mission nor --compare")
+        args.mission = str(args.auto)
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
     with terrain:
         progress = sys.stderr.isatty()
-        result = simulate(terrain, mission, params, vehicle, max_time_s=args.max_time, seed=args.seed, progress=progress)
+        if args.auto is not None:
+            result = simulate_auto(terrain, mission, agl, vehicle, max_time_s=args.max_time, seed=args.seed)
+        else:
+            result = simulate(terrain, mission, params, vehicle, max_time_s=args.max_time, seed=args.seed,
+                              progress=progress)
         without = (simulate(terrain, mission, params, vehicle, adjust=False, max_time_s=args.max_time,
                             seed=args.seed, progress=progress) if args.compare else None)
         datum = terrain.vertical_datum.value if hasattr(terrain.vertical_datum, "value") else str(terrain.vertical_datum)
@@ -48,10 +63,12 @@ def run(args: argparse.Namespace) -> int:
     result.log.write_csv(out / "log.csv")
     metrics = flight_metrics(result.log, agl, args.ceiling)
     report = {"mission": mission.path, "target_agl_m": agl, "completed": result.completed,
-              "controller": asdict(params), "vehicle": asdict(vehicle), "metrics": asdict(metrics)}
+              "mode": "auto" if args.auto is not None else "terrain-following",
+              "controller": None if args.auto is not None else asdict(params), "vehicle": asdict(vehicle),
+              "metrics": asdict(metrics)}
     print(f"mission {mission.path}: {len(mission.waypoints)} waypoints, {mission.length_m:.0f} m; "
           f"wanted AGL {agl:g} m; heights in {datum}")
-    print(format_metrics(metrics, title="With terrain following"))
+    print(format_metrics(metrics, title="AUTO, planned waypoints" if args.auto is not None else "With terrain following"))
     if not result.completed:
         print(f"mission NOT completed within {result.log.t_s[-1]:.0f} s of simulated time")
     touched = metrics.min_agl_m < 0
