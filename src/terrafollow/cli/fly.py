@@ -35,9 +35,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", required=True, metavar="URL",
                    help="pymavlink connection: /dev/ttyAMA0,57600 | udpin:0.0.0.0:14550 | tcp:127.0.0.1:5760")
     add_dem_arguments(p)
-    add_mission_arguments(p, required=True)
+    add_mission_arguments(p)
     add_controller_arguments(p)
     p.set_defaults(steering="leg")
+    a = p.add_argument_group("pre-planned AUTO mission")
+    a.add_argument("--auto", action="store_true", help="fly --plan in AUTO instead of following terrain in GUIDED")
+    a.add_argument("--plan", metavar="PLAN", help="planned mission (.plan, .waypoints, .csv, .kml) for --auto")
+    a.add_argument("--max-items", type=int, default=None, metavar="N",
+                   help="the autopilot's mission storage, items with home (default: terrafollow plan's); depends on the board")
     p.add_argument("--cross-track-gain", type=float, default=0.2, metavar="PER_S",
                    help="lateral correction per metre off the leg, 1/s (%(default)s; must be > 0)")
     g = p.add_argument_group("vehicle handling")
@@ -90,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
     if args.steering != "leg":
         raise ConfigurationError("fly follows the leg with cross-track correction: --steering waypoint is for "
                                  "simulation only (real ArduCopter ignores direction changes while lean-saturated)")
+    if args.auto != (args.plan is not None) or (args.auto and args.mission):
+        raise ConfigurationError("--auto needs --plan PLAN (and no --mission); GUIDED flights take --mission")
+    if not args.auto and not args.mission:
+        raise ConfigurationError("fly needs --mission (or --auto --plan PLAN)")
     log = args.log or Path("out/fly") / time.strftime("fly-%Y%m%dT%H%M%SZ.csv", time.gmtime())
     tlog = args.tlog or log.with_suffix(".tlog")
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -98,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                            max_climb_mps=args.max_climb, max_descent_mps=args.max_descent,
                            max_horizontal_mps=max(args.speed, 0.1))
     with open_dem(args) as terrain:
-        mission = load_mission(args.mission)
+        mission = load_mission(args.plan if args.auto else args.mission)
         agl = target_agl_m(args, mission)
         params = controller_params(args, agl)
         from dataclasses import replace
@@ -112,7 +121,14 @@ def run(args: argparse.Namespace) -> int:
                            arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
                            max_time_s=args.max_time, speedup=args.speedup, source_system=args.source_system)
-        result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
+        if args.auto:
+            from terrafollow.link.auto import fly_auto
+            from terrafollow.planning import DEFAULT_MAX_ITEMS
+
+            result = fly_auto(terrain, mission, config, out=lambda text: print(text, flush=True),
+                              max_items=args.max_items or DEFAULT_MAX_ITEMS)
+        else:
+            result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "
           f"{t.late_mean_s * 1e3:.1f} ms, max {t.late_max_s * 1e3:.1f} ms, {t.overruns} overruns")

@@ -21,6 +21,7 @@ ARDUCOPTER_DEFAULTS: dict[str, float] = {
     "WPNAV_SPEED_DN": 150.0,    # cm/s
     "WPNAV_ACCEL": 250.0,       # cm/s/s
     "WPNAV_ACCEL_Z": 100.0,     # cm/s/s
+    "WPNAV_RADIUS": 200.0,      # cm
     "ANGLE_MAX": 3000.0,        # centidegrees
     "PSC_JERK_Z": 5.0,          # m/s/s/s
     "PSC_JERK_XY": 5.0,         # m/s/s/s

@@ -67,6 +67,7 @@ class Session:
         self._wall0 = time.monotonic()
         self._last_gcs_heartbeat = -math.inf
         self._boot_wall: list[tuple[float, int]] = []
+        self.listeners: list[Callable[[mavlink.MAVLink_message], None]] = []  # see every message from the target
 
     def now(self) -> float:
         """Vehicle-clock seconds since the session began."""
@@ -89,6 +90,8 @@ class Session:
             if msg.get_srcSystem() != self.ep.target_system:
                 continue
             self._take(msg, now)
+            for listener in self.listeners:
+                listener(msg)
 
     def _take(self, msg, now: float) -> None:
         tel = self.tel

@@ -24,6 +24,7 @@ class EmulatorConfig:
     airborne_agl_m: start armed, hovering this high above home in ``airborne_mode`` (None: disarmed on
         the ground in STABILIZE).
     step_s: physics step, vehicle seconds.
+    mission_items_max: mission storage in items, home included (ArduCopter on a 16 kB-storage board: ~700).
     """
 
     listen: str
@@ -38,6 +39,7 @@ class EmulatorConfig:
     signing_key: bytes | None = None
     faults: Faults = Faults()
     step_s: float = 0.05
+    mission_items_max: int = 700
 
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):

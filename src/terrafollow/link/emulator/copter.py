@@ -3,7 +3,8 @@
 :class:`EmulatedCopter` holds what the autopilot knows (mode, armed, home, parameters, battery) and
 advances the model one physics step at a time. Each flight mode is a driver in ``mode_drivers``
 (mode name -> ``driver(position_enu)`` that sets the velocity command); a mode without one holds
-position, as LOITER, BRAKE, POSHOLD and ALT_HOLD do.
+position, as LOITER, BRAKE, POSHOLD and ALT_HOLD do. ``mode_checks`` (mode name -> ``check()``
+returning why the mode cannot be entered, or None) lets a protocol refuse a mode change.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ class EmulatedCopter:
         self._rtl_phase = ""
         self._energy_offset_j = 0.0
         self.mode_drivers: dict[str, ModeDriver] = {"GUIDED": self._guided, "LAND": self._land, "RTL": self._rtl}
+        self.mode_checks: dict[str, Callable[[], str | None]] = {}  # mode name -> why entering it is refused
         self._make_vehicle(np.array([0.0, 0.0, config.home_alt_m]))
         if config.airborne_agl_m is not None:
             self._make_vehicle(np.array([0.0, 0.0, config.home_alt_m + config.airborne_agl_m]))
@@ -135,6 +137,11 @@ class EmulatedCopter:
 
     def set_mode(self, name: str, reason: str) -> bool:
         if name not in COPTER_MODES:
+            return False
+        check = self.mode_checks.get(name)
+        refusal = check() if check is not None else None
+        if refusal is not None:
+            self.event(f"mode {name} refused ({reason}): {refusal}")
             return False
         self.mode = name
         if self.params != self._built_params:  # parameters take effect at mode entry

@@ -18,6 +18,7 @@ from terrafollow.link.emulator.copter import EmulatedCopter, TruthSample
 from terrafollow.link.emulator.dispatch import Dispatcher
 from terrafollow.link.emulator.faults import FaultInjector
 from terrafollow.link.emulator.guided import GuidedCommands
+from terrafollow.link.emulator.mission import MissionProtocol
 from terrafollow.link.emulator.params import ParameterService
 from terrafollow.link.emulator.streams import TelemetryStreams
 from terrafollow.link.emulator.wire import Wire
@@ -40,9 +41,10 @@ class Emulator:
         self.streams = TelemetryStreams(self.copter, self.faults, self.wire, rng)
         self.guided = GuidedCommands(self.copter, self.wire)
         self.dispatcher = Dispatcher(self.wire)
-        for handler in (self.guided, ParameterService(self.copter, self.wire), self.streams):
+        self.mission = MissionProtocol(self.copter, self.wire)
+        for handler in (self.guided, ParameterService(self.copter, self.wire), self.streams, self.mission):
             handler.install(self.dispatcher)
-        self.step_hooks: list[Callable[[], None]] = [self.faults.tick]
+        self.step_hooks: list[Callable[[], None]] = [self.faults.tick, self.mission.tick]
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.error: Exception | None = None

@@ -1,0 +1,285 @@
+"""Fly a planned mission in ArduCopter AUTO: upload, verify, start, and watch it against the DEM.
+
+``fly_auto(terrain, plan, config)`` with a plan read from a file (``terrafollow plan``):
+
+1. before anything is sent: the plan's items (:func:`terrafollow.planning.items.items_from_mission`),
+   at most ``max_items`` with home (else ConfigurationError: bad input, nothing uploaded); terrain-
+   frame items are refused (terrafollow checks absolute heights against its DEM);
+2. connect, read the parameters, the vehicle's home; the pre-flight check: every leg, sampled every
+   2 m (``planning.check_legs``) with the heights the autopilot will fly (relative ones from the DEM
+   height at the vehicle's home), stays on the DEM and at least ``limits.min_clearance_m`` above the
+   conservative ground (exit 10 otherwise, nothing uploaded);
+3. upload over the mission protocol (:mod:`~terrafollow.link.mission_client`, with its retries),
+   read it back and compare (exit 14 on any difference or refusal, e.g. MAV_MISSION_NO_SPACE);
+4. take over a vehicle flying in GUIDED, or with ``config.takeoff`` take off in GUIDED to the
+   plan's take-off height (the same take-off as GUIDED flights), then switch to AUTO;
+5. every 0.2 s log a row (the CSV of GUIDED flights, same columns; ``reference_m`` is the planned
+   altitude on the current leg) and supervise: the pilot wins (any mode other than AUTO, or a
+   disarm before the mission's landing: exit 11, nothing more is sent); telemetry lost: exit 12, the
+   autopilot's failsafe is in charge; height above the DEM below ``limits.min_clearance_m``, a GNSS
+   jump, ground off the DEM (under the vehicle or within stopping distance): BRAKE (LOITER if
+   refused) and exit 13; low battery: LAND and exit 13;
+6. complete when the last waypoint is reached (the vehicle then holds in AUTO), or, when the plan
+   ends with RTL or LAND, when the vehicle has landed and disarmed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from terrafollow.errors import ConfigurationError, LinkError
+from terrafollow.geodesy import LocalFrame
+from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
+from terrafollow.link.config import FlyConfig
+from terrafollow.link.mav import COPTER_MODES, GUIDED
+from terrafollow.link.mission_client import MissionClient, mismatches
+from terrafollow.link.outcome import (
+    EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, EXIT_PREFLIGHT_REFUSED,
+    EXIT_SAFETY_STOP, FlightStop, FlyResult,
+)
+from terrafollow.link.recorder import FlightRecorder
+from terrafollow.link.session import Printer, Session, mode_name
+from terrafollow.link.streaming import CommandStream
+from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
+from terrafollow.link.takeoff import take_off
+from terrafollow.planning import DEFAULT_MAX_ITEMS, PlanError, check_legs
+from terrafollow.planning.items import MAV_FRAME_GLOBAL_TERRAIN_ALT, items_from_mission
+from terrafollow.planning.planner import (
+    MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+)
+
+AUTO = COPTER_MODES["AUTO"]
+BRAKE = COPTER_MODES["BRAKE"]
+LOITER = COPTER_MODES["LOITER"]
+_RELATIVE_FRAMES = (MAV_FRAME_GLOBAL_RELATIVE_ALT, 6)
+
+
+def plan_items(mission, max_items: int = DEFAULT_MAX_ITEMS):
+    """The items to upload for a planned mission; ConfigurationError for what AUTO cannot be given."""
+    items = items_from_mission(mission)
+    for seq, item in enumerate(items, start=1):
+        if item.frame in (MAV_FRAME_GLOBAL_TERRAIN_ALT, 11):
+            raise ConfigurationError(f"{mission.path}: {item.source} is above terrain (frame {item.frame}): "
+                                     "terrafollow checks absolute heights against its DEM; plan the mission with "
+                                     "`terrafollow plan` (relative or AMSL frame) first")
+    if len(items) + 1 > max_items:
+        raise ConfigurationError(f"{mission.path}: {len(items) + 1} mission items (home included) exceed the "
+                                 f"autopilot's storage of {max_items} (--max-items; it depends on the board)")
+    return items
+
+
+def fly_auto(terrain, mission, config: FlyConfig, out: Printer = print, max_items: int = DEFAULT_MAX_ITEMS) -> FlyResult:
+    """Fly the planned ``mission`` in AUTO on the autopilot at ``config.connect``; see the module docstring.
+    Raises a TerrafollowError for bad input before anything is sent; otherwise ends with an exit code."""
+    items = plan_items(mission, max_items)
+    return _AutoFlight(terrain, mission, items, config, out).run()
+
+
+class _AutoFlight:
+    def __init__(self, terrain, mission, items, config: FlyConfig, out: Printer) -> None:
+        self.terrain, self.mission, self.items, self.config, self.out = terrain, mission, items, config, out
+        self.frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
+        self.session = Session(config, out)
+        self.stream = CommandStream(self.session, config.controller.period_s)
+        self.recorder = FlightRecorder(config.controller.period_s, config.altitude_source)
+        self.client = MissionClient(self.session)
+        self.vehicle = None
+        self.ground_home_m = math.nan
+        self.wp_seqs = [seq for seq, it in enumerate(items, start=1) if it.command == MAV_CMD_NAV_WAYPOINT]
+        self.end_seq = next((seq for seq, it in enumerate(items, start=1)
+                             if it.command in (MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND)), None)
+
+    def run(self) -> FlyResult:
+        code, reason = EXIT_COMPLETE, "mission complete"
+        try:
+            self.session.connect()
+            self._prepare()
+            reason = self._monitor()
+        except FlightStop as stop:
+            code, reason = stop.code, stop.reason
+        except LinkError as exc:
+            code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
+        finally:
+            self.recorder.close()
+            if self.session.ep is not None:
+                self.session.ep.close()
+        self.out(f"terrafollow fly --auto: exit {code}: {reason}")
+        return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, None,
+                         self.config.log_path, self.config.tlog_path)
+
+    # -------------------------------------------------------------- set-up
+    def _prepare(self) -> None:
+        s, cfg = self.session, self.config
+        s.request_telemetry()
+        s.check_clock()
+        s.check_rate()
+        s.read_params(LIMIT_PARAMS)
+        if cfg.set_params:
+            s.set_params(cfg.set_params)
+        self.vehicle = vehicle_params_from_autopilot({**ARDUCOPTER_DEFAULTS, **s.tel.params})
+        lat, lon, alt = s.request_home()
+        try:
+            self.ground_home_m = float(self.terrain.height_m(lat, lon))
+        except Exception as exc:  # noqa: BLE001 - any terrain error refuses the flight
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"home {lat:.7f}, {lon:.7f} has no DEM height: {exc}") from None
+        self.out(f"home {lat:.7f}, {lon:.7f}: DEM ground {self.ground_home_m:.1f} m (relative heights of the plan "
+                 f"are above it), autopilot home altitude {alt:.1f} m AMSL")
+        self._preflight()
+        self.out(f"uploading {len(self.items)} mission items (+ home)")
+        self.client.upload(self.items, (lat, lon, self.ground_home_m))
+        diff = mismatches(self.items, self.client.download())
+        if diff:
+            raise LinkError("mission read back differs from the upload: " + "; ".join(diff[:3]))
+        self.out(f"mission uploaded and verified ({len(self.items)} items)")
+        self.recorder.open(cfg.log_path)
+        self._enter_auto()
+
+    def _absolute(self, item) -> float:
+        return float(item.params[6]) + (self.ground_home_m if item.frame in _RELATIVE_FRAMES else 0.0)
+
+    def _preflight(self) -> None:
+        wps = [self.items[seq - 1] for seq in self.wp_seqs]
+        if len(wps) < 2:
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED, "the plan has fewer than two waypoints")
+        lat = np.array([w.params[4] for w in wps])
+        lon = np.array([w.params[5] for w in wps])
+        self.wp_alt = np.array([self._absolute(w) for w in wps])
+        self.wp_en = np.column_stack(self.frame.to_local(lat, lon))
+        try:
+            c = check_legs(self.terrain, lat, lon, self.wp_alt, 0.0)
+        except PlanError as exc:
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"pre-flight check refused the plan: {exc}") from None
+        need = self.config.limits.min_clearance_m
+        self.out(f"pre-flight: legs sampled every 2 m: minimum clearance {c.min_clearance_m:.1f} m at "
+                 f"{c.min_clearance_distance_m:.0f} m along the route (>= {need:g} m needed)")
+        if c.min_clearance_m < need and not self.config.force:
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED,
+                             f"pre-flight check refused the plan: {c.min_clearance_m:.1f} m clearance at "
+                             f"{c.min_clearance_distance_m:.0f} m along the route, below the {need:g} m minimum "
+                             "(a plan for another take-off point? relative heights are above the vehicle's home)")
+
+    def _enter_auto(self) -> None:
+        s, cfg = self.session, self.config
+        tel = s.tel
+        airborne = tel.armed and math.isfinite(tel.relative_alt_m) and tel.relative_alt_m > 1.0
+        if airborne and tel.mode not in (GUIDED, AUTO):
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"vehicle is flying in {mode_name(tel.mode)}: terrafollow does "
+                                                     "not take control from another mode; switch to GUIDED first")
+        if not airborne:
+            if not cfg.takeoff:
+                raise FlightStop(EXIT_PREFLIGHT_REFUSED, "vehicle is on the ground: use --takeoff, or take off and "
+                                                         "switch to GUIDED first")
+            takeoff = next((it for it in self.items if it.command == MAV_CMD_NAV_TAKEOFF), None)
+            height = float(takeoff.params[6]) if takeoff is not None else float(self.wp_alt[0] - self.ground_home_m)
+            take_off(s, replace(cfg, controller=replace(cfg.controller, target_agl_m=height)))
+        s.set_mode(AUTO)
+        self.out("mode AUTO: flying the plan")
+
+    # -------------------------------------------------------------- flight
+    def _altitude(self) -> float:
+        tel = self.session.tel
+        return self.ground_home_m + tel.relative_alt_m if self.config.altitude_source == "relative" else tel.amsl_alt_m
+
+    def _leg(self) -> int:
+        """Index of the planned waypoint being flown to (0 before the first)."""
+        cur = self.client.current_seq
+        if cur is None:
+            return 0
+        return int(np.searchsorted(self.wp_seqs, cur))
+
+    def _reference(self, k: int, east: float, north: float) -> tuple[float, float]:
+        """Planned altitude at the vehicle's projection on the leg into waypoint k, and the cross-track distance."""
+        if k <= 0 or k >= len(self.wp_seqs):
+            k = min(max(k, 1), len(self.wp_seqs) - 1)
+        a, b = self.wp_en[k - 1], self.wp_en[k]
+        d = b - a
+        n2 = float(d @ d)
+        f = 0.0 if n2 == 0 else float(np.clip(((east - a[0]) * d[0] + (north - a[1]) * d[1]) / n2, 0.0, 1.0))
+        cross = 0.0 if n2 == 0 else float((d[0] * (north - a[1]) - d[1] * (east - a[0])) / math.sqrt(n2))
+        return float(self.wp_alt[k - 1] + f * (self.wp_alt[k] - self.wp_alt[k - 1])), cross
+
+    def _done(self) -> str | None:
+        reached = set(self.client.reached)
+        if self.end_seq is None:
+            return "mission complete; holding at the last waypoint in AUTO" if self.wp_seqs[-1] in reached else None
+        tel = self.session.tel
+        if not tel.armed and self.wp_seqs[-1] in reached:
+            return "mission complete; landed and disarmed"
+        return None
+
+    def _monitor(self) -> str:
+        s, stream, cfg = self.session, self.stream, self.config
+        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle)
+        checks = [sup.gnss_jump, sup.dem_under_vehicle, sup.dem_ahead, self._clearance, sup.battery]
+        t0 = stream.start()
+        while True:
+            w_start = stream.wait_tick()
+            s.pump()
+            now = s.now()
+            t = now - t0
+            tel = s.tel
+            done = self._done()
+            if done is None:
+                self._check_pilot()
+            age = now - tel.position_t
+            if age > cfg.telemetry_lost_s:
+                raise FlightStop(EXIT_LINK_LOST, f"no fresh telemetry for {age:.1f} s: the autopilot flies the "
+                                                 "mission on; its own failsafe (FS_GCS) is in charge")
+            east, north = (float(v) for v in self.frame.to_local(tel.lat_deg, tel.lon_deg))
+            sample = Sample(tel, t, east, north, self._altitude(), sup.ground_under(east, north), age)
+            row = self.recorder.row(tel, t, east, north, sample.alt_m, sample.ground_m, sample.age_s)
+            k = self._leg()
+            ref, cross = self._reference(k, east, north)
+            row.update(error_m=ref - sample.alt_m, reference_m=ref, waypoint_index=float(k), cross_track_m=cross,
+                       state="auto")
+            if done is not None:
+                row.update(state="complete")
+                self.recorder.write(row, *stream.finish_tick(w_start))
+                return done
+            if sup.stale(sample):
+                row.update(state="hold", limit="stale telemetry")
+                self.recorder.write(row, *stream.finish_tick(w_start))
+                continue
+            if cfg.max_time_s is not None and t > cfg.max_time_s:
+                stop: SafetyStop | None = SafetyStop(f"time limit {cfg.max_time_s:g} s reached", sample.ground_m)
+            else:
+                stop = next((r for r in (c(sample) for c in checks) if r is not None), None)
+            self.recorder.write(row, *stream.finish_tick(w_start))
+            if stop is not None:
+                self._safety_stop(stop)
+
+    def _check_pilot(self) -> None:
+        tel = self.session.tel
+        if tel.mode != AUTO:
+            raise FlightStop(EXIT_PILOT_TAKEOVER, f"pilot takeover: mode is now {mode_name(tel.mode)}; "
+                                                  "terrafollow sends nothing more")
+        if not tel.armed:
+            raise FlightStop(EXIT_PILOT_TAKEOVER, "vehicle disarmed before the mission ended")
+
+    def _clearance(self, sample: Sample) -> SafetyStop | None:
+        if sample.ground_m is None:
+            return None
+        agl = sample.alt_m - sample.ground_m
+        need = self.config.limits.min_clearance_m
+        if agl < need:
+            return SafetyStop(f"{agl:.1f} m above the DEM ground, below the {need:g} m minimum clearance", sample.ground_m)
+        return None
+
+    def _safety_stop(self, stop: SafetyStop) -> None:
+        s = self.session
+        if stop.land:
+            s.set_mode(COPTER_MODES["LAND"])
+            raise FlightStop(EXIT_SAFETY_STOP, f"safety stop: {stop.reason}; landing (LAND)")
+        self.out(f"SAFETY STOP: {stop.reason}; BRAKE")
+        try:
+            s.set_mode(BRAKE)
+            held = "BRAKE"
+        except LinkError:
+            s.set_mode(LOITER)
+            held = "LOITER"
+        raise FlightStop(EXIT_SAFETY_STOP, f"safety stop: {stop.reason}; vehicle holding in {held}, pilot to take over")
+
