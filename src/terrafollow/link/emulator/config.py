@@ -28,6 +28,7 @@ class EmulatorConfig:
     terrain_spacing_m: TERRAIN_SPACING of an emulated AP_Terrain asking the ground station for terrain
         (TERRAIN_REQUEST, TERRAIN_REPORT); None: TERRAIN_ENABLE 0.
     terrain_mission: the NAV_WAYPOINT positions (lat, lon degrees) AP_Terrain prefetches terrain for.
+    mission_items_max: mission storage in items, home included (ArduCopter on a 16 kB-storage board: ~700).
     """
 
     listen: str
@@ -44,6 +45,7 @@ class EmulatorConfig:
     step_s: float = 0.05
     terrain_spacing_m: int | None = None
     terrain_mission: tuple[tuple[float, float], ...] = ()
+    mission_items_max: int = 700
 
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
