@@ -15,7 +15,7 @@ from terrafollow.errors import ConfigurationError
 from terrafollow.mission import AltitudeFrame, Mission, load_mission
 from terrafollow.scenario import builtin_mission
 from terrafollow.terrain import Terrain
-from terrafollow.vehicle import VehicleParams
+from terrafollow.vehicle import DEFAULT_PROFILE, PROFILES, VehicleParams, vehicle_profile
 
 DEFAULT_AGL_M = 40.0
 
@@ -44,31 +44,17 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
     d = VehicleParams()
-    g = parser.add_argument_group("vehicle model (defaults: ArduCopter 4.7 SITL quad, 3 kg)")
-    g.add_argument("--vehicle", type=Path, metavar="V.json",
-                   help="vehicle model from `terrafollow tune identify --out` (the options below override it)")
+    g = parser.add_argument_group("vehicle model (defaults: ArduCopter 4.7 quad, 3 kg, calibrated on SITL recordings)")
+    g.add_argument("--vehicle", metavar="NAME|V.json",
+                   help=f"vehicle profile: {', '.join(sorted(PROFILES))} (default {DEFAULT_PROFILE}: real sensors; "
+                        "arducopter-sitl: SITL's ideal sensors), or a JSON from `terrafollow tune identify --out`; "
+                        "the options below override it")
     g.add_argument("--angle-max", type=float, metavar="DEG", help=f"ANGLE_MAX lean limit, deg ({d.angle_max_deg:g})")
     g.add_argument("--accel-z", type=float, metavar="MPS2",
                    help=f"WPNAV_ACCEL_Z vertical acceleration, m/s^2 ({d.wpnav_accel_z_mps2:g})")
     g.add_argument("--gnss-noise", type=float, metavar="M", help=f"GNSS horizontal noise 1-sigma, m ({d.gnss_noise_m:g})")
     g.add_argument("--baro-noise", type=float, metavar="M", help=f"altitude noise 1-sigma, m ({d.baro_noise_m:g})")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (%(default)s)")
-
-
-def load_vehicle(path: Path | None) -> VehicleParams:
-    """VehicleParams from a JSON object of its fields (as ``tune identify --out`` writes); None: defaults."""
-    if path is None:
-        return VehicleParams()
-    try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise ConfigurationError(f"{path}: cannot read vehicle model: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigurationError(f"{path}: line {exc.lineno}: not JSON: {exc.msg}") from None
-    known = {f.name for f in fields(VehicleParams)}
-    if not isinstance(data, dict) or set(data) - known:
-        raise ConfigurationError(f"{path}: unknown vehicle parameters {sorted(set(data) - known) if isinstance(data, dict) else data!r}")
-    return VehicleParams(**data)
 
 
 def mission_from_args(args: argparse.Namespace, builtin_dem: bool) -> Mission:
@@ -103,7 +89,7 @@ def vehicle_params(args: argparse.Namespace) -> VehicleParams:
     given = {name: value for name, value in (("angle_max_deg", args.angle_max), ("wpnav_accel_z_mps2", args.accel_z),
                                              ("gnss_noise_m", args.gnss_noise), ("baro_noise_m", args.baro_noise))
              if value is not None}
-    return replace(load_vehicle(args.vehicle), **given)
+    return replace(vehicle_profile(args.vehicle), **given)
 
 
 def add_flight_arguments(parser: argparse.ArgumentParser) -> None:

@@ -19,7 +19,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from terrafollow.cli._options import load_vehicle
+from terrafollow.vehicle import vehicle_profile
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.tuning.identify import BOUNDS, IDENTIFIED
@@ -84,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--popsize", type=int, default=6, help="population = POPSIZE x 3 candidates (%(default)s)")
     s.add_argument("--replicates", type=int, default=4, help="noise replicates per configuration (%(default)s)")
     s.add_argument("--seed", type=int, default=0, help="optimiser and route seed (%(default)s)")
-    s.add_argument("--vehicle", type=Path, help="vehicle model JSON (from `tune identify --out`)")
+    s.add_argument("--vehicle", metavar="NAME|V.json", help="vehicle profile name or JSON (from `tune identify --out`)")
     s.add_argument("--out", type=Path, help="write autotune.md (table) and autotune.json here")
     _scale_args(s)
     s.set_defaults(func=run_auto)
@@ -93,7 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("log", type=Path, help="terrafollow flight-log .csv or MAVLink .tlog of an altitude step")
     s.add_argument("--fit", nargs="+", metavar="PARAM", choices=sorted(BOUNDS), default=list(IDENTIFIED),
                    help=f"VehicleParams fields to fit (default {' '.join(IDENTIFIED)}; choices {', '.join(sorted(BOUNDS))})")
-    s.add_argument("--vehicle", type=Path, help="starting vehicle model JSON (the parameters not fitted come from it)")
+    s.add_argument("--vehicle", metavar="NAME|V.json", help="starting vehicle profile or JSON (the parameters not fitted come from it)")
     s.add_argument("--out", type=Path, help="write the identified vehicle model as JSON (for --vehicle)")
     s.set_defaults(func=run_identify)
 
@@ -102,7 +102,7 @@ def _step_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--from", dest="start", type=float, default=10.0, metavar="M", help="start altitude (%(default)s m)")
     s.add_argument("--to", dest="end", type=float, default=20.0, metavar="M", help="setpoint after the step (%(default)s m)")
     s.add_argument("--duration", type=float, default=30.0, metavar="S", help="simulated time (%(default)s s)")
-    s.add_argument("--vehicle", type=Path, help="vehicle model JSON (from `tune identify --out`)")
+    s.add_argument("--vehicle", metavar="NAME|V.json", help="vehicle profile name or JSON (from `tune identify --out`)")
 
 
 def _scale_args(s: argparse.ArgumentParser) -> None:
@@ -122,13 +122,13 @@ def _mission_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--agl", type=float, default=40.0, metavar="M", help="wanted height above ground (%(default)s m)")
     s.add_argument("--seed", type=int, default=0, help="route and sensor-noise seed (%(default)s)")
     s.add_argument("--replicates", type=int, default=4, help="noise replicates per configuration (%(default)s)")
-    s.add_argument("--vehicle", type=Path, help="vehicle model JSON (from `tune identify --out`)")
+    s.add_argument("--vehicle", metavar="NAME|V.json", help="vehicle profile name or JSON (from `tune identify --out`)")
 
 
 def _setup(args: argparse.Namespace):
     from terrafollow.tuning.step import StepSetup
 
-    return StepSetup(start_m=args.start, end_m=args.end, duration_s=args.duration, vehicle=load_vehicle(args.vehicle))
+    return StepSetup(start_m=args.start, end_m=args.end, duration_s=args.duration, vehicle=vehicle_profile(args.vehicle))
 
 
 def _print_step_row(row: dict) -> None:
@@ -199,7 +199,7 @@ def run_mission_grid(args: argparse.Namespace) -> int:
     from terrafollow.tuning.missions import MissionSetup
     from terrafollow.tuning.sweep import Grid, float_range
 
-    setup = MissionSetup(cases=_cases(args), vehicle=load_vehicle(args.vehicle), seed=args.seed,
+    setup = MissionSetup(cases=_cases(args), vehicle=vehicle_profile(args.vehicle), seed=args.seed,
                          replicates=args.replicates)
     if args.tune_command == "lookahead":
         grid = Grid.of(kp=[args.kp], kd=[args.kd], look_ahead_m=float_range(*args.values))
@@ -241,7 +241,7 @@ def run_auto(args: argparse.Namespace) -> int:
                                      "files or --per-dem >= 1")
     else:
         train, held = standard_split(args.data, per_dem=args.per_dem, seed=2022 + args.seed, leg_m=args.leg)
-    vehicle = load_vehicle(args.vehicle)
+    vehicle = vehicle_profile(args.vehicle)
     common = dict(vehicle=vehicle, seed=args.seed, replicates=args.replicates)
     train_setup = MissionSetup(cases=train, **common)
     held_setup = MissionSetup(cases=held, **common)
@@ -273,7 +273,7 @@ def run_identify(args: argparse.Namespace) -> int:
     from terrafollow.tuning.identify import identify, read_step_log
 
     log = read_step_log(args.log)
-    result = identify(log, base=load_vehicle(args.vehicle), names=tuple(dict.fromkeys(args.fit)))
+    result = identify(log, base=vehicle_profile(args.vehicle), names=tuple(dict.fromkeys(args.fit)))
     print(f"{result.source}: {result.samples} altitude samples, RMS residual {result.rms_residual_m:.3f} m")
     for name, value in result.fitted.items():
         print(f"  {name} = {value:.3f}")

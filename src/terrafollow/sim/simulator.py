@@ -11,6 +11,7 @@ wanted AGL above the first waypoint.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -89,6 +90,16 @@ class BatchResult:
         return FlightLog(lat_deg=np.atleast_1d(lat), lon_deg=np.atleast_1d(lon), **data)
 
 
+def noise_streams(seed: int | Sequence[int] | None, n: int) -> np.random.Generator | list[np.random.Generator]:
+    """One generator for a seed (or None); one per vehicle for N seeds."""
+    if seed is None or np.ndim(seed) == 0:
+        return np.random.default_rng(seed)
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise SimulationError(f"{len(seeds)} noise seeds for {n} vehicles")
+    return [np.random.default_rng(int(s)) for s in seeds]
+
+
 def constant_ground(height_m: float):
     """Ground function of a plain autopilot: the take-off ground height everywhere (no adjustment)."""
     def ground(east_m: NDArray[np.float64], north_m: NDArray[np.float64]):
@@ -130,9 +141,12 @@ def simulate_batch(
     n: int = 1,
     adjust: bool = True,
     max_time_s: float | None = None,
-    seed: int | None = 0,
+    seed: int | Sequence[int] | None = 0,
     record: bool = True,
     progress: bool = False,
+    latency_s: Callable[[float], float] | None = None,
+    start_agl_m: float | None = None,
+    start_velocity_mps: tuple[float, float, float] | None = None,
 ) -> BatchResult:
     """Fly ``mission`` over ``terrain`` with N vehicles at once.
 
@@ -147,9 +161,14 @@ def simulate_batch(
         position controller holds the altitude; the error is logged against the take-off
         reference, and the vehicle flies through terrain, which the log shows.
     max_time_s : stop after this simulated time even if not complete (default from route length).
-    seed : seed of the sensor-noise generator (None: fresh entropy).
+    seed : sensor noise: one seed, one stream shared by every vehicle (common random numbers: a
+        vehicle's noise does not depend on its batch); N seeds, one stream each; None: fresh entropy.
     record : keep every row (needed for logs and figures); False keeps only the summary.
     progress : show a progress bar of the route flown (by vehicle 0) on stderr.
+    latency_s : command latency (s) as a function of the time (s) the command is sent; default the
+        vehicle's constant ``command_latency_s`` (a replay passes the latency a real flight logged).
+    start_agl_m, start_velocity_mps : the state at the first waypoint (default: hovering at the
+        wanted AGL); east/north/up m/s.
     """
     vehicle = vehicle or VehicleParams()
     frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
@@ -165,9 +184,10 @@ def simulate_batch(
         ctrl = TerrainFollowingController(replace(params, kp=0.0, kd=0.0), route, constant_ground(home_ground_m), n=n)
     target_agl = np.broadcast_to(np.asarray(params.target_agl_m, float), (n,))
     start = np.zeros((n, 3))
-    start[:, 2] = home_ground_m + target_agl
-    veh = Multicopter(vehicle, start)
-    rng = np.random.default_rng(seed)
+    start[:, 2] = home_ground_m + (target_agl if start_agl_m is None else start_agl_m)
+    velocity = None if start_velocity_mps is None else np.broadcast_to(np.asarray(start_velocity_mps, float), (n, 3))
+    veh = Multicopter(vehicle, start, velocity)
+    rng = noise_streams(seed, n)
     period = params.period_s
     limit_s = default_max_time_s(route, params) if max_time_s is None else float(max_time_s)
     steps = int(np.ceil(limit_s / period))
@@ -206,7 +226,8 @@ def simulate_batch(
         for k in range(steps):
             sensed = veh.sense(rng)
             cmd = ctrl.step(Observation(sensed.position_m[:, 0], sensed.position_m[:, 1], sensed.alt_m))
-            veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]))
+            veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]),
+                                     None if latency_s is None else latency_s(k * period))
             pos, vel = veh.position_m, veh.velocity_mps
             for key, value in (
                 ("t_s", np.full(n, k * period)), ("east_m", pos[:, 0]), ("north_m", pos[:, 1]), ("alt_m", pos[:, 2]),

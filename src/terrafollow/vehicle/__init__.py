@@ -3,8 +3,11 @@
 from terrafollow.vehicle.energy import drag_force_n, electrical_power_w, hover_power_w, isa_density_kgpm3
 from terrafollow.vehicle.multicopter import Multicopter, Sensed, max_level_speed_mps
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
+from terrafollow.vehicle.profiles import DEFAULT_PROFILE, PROFILES, vehicle_profile
 
 __all__ = [
+    "DEFAULT_PROFILE",
+    "PROFILES",
     "GRAVITY_MPS2",
     "Multicopter",
     "Sensed",
@@ -14,4 +17,5 @@ __all__ = [
     "hover_power_w",
     "isa_density_kgpm3",
     "max_level_speed_mps",
+    "vehicle_profile",
 ]

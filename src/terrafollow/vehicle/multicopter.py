@@ -8,14 +8,19 @@ Each physics step (``VehicleParams.physics_dt_s``) does what AC_PosControl does 
    horizontally not along the direction the lean limit saturated in (ArduPilot's limit vector).
 3. The desired acceleration is shaped towards the command: vertical ``shape_vel_accel`` with the
    overspeed gain, horizontal ``shape_vel_accel_xy`` (see ``terrafollow.vehicle.shaping``).
-4. Tracking: thrust specific force = desired accel + PSC_VEL*_P (desired vel + PSC_POS*_P pos
-   error - vel) + drag compensation (the converged velocity integrators), its horizontal part
-   limited by the lean angle ANGLE_MAX, then a first-order lag (ATC_INPUT_TC horizontally, the
-   thrust time constant vertically) to the realized force.
+4. Tracking: acceleration target = desired accel + PSC_VEL*_P (desired vel + PSC_POS*_P pos
+   error - vel). Horizontally plus drag compensation (the converged velocity integrators), limited
+   by the lean angle ANGLE_MAX, then a first-order lag (ATC_INPUT_TC). Vertically through
+   ArduCopter's acceleration PI around the hover throttle (PSC_ACCZ_P/I, MOT_THST_HOVER) with the
+   motor lag, solved exactly over each step: only part of a change in the target is answered at
+   once, the integrator brings the rest (and cancels vertical drag).
 5. Rigid-body integration with quadratic drag (horizontal |v_h| v_h, vertical |v_z| v_z) at the
    ISA density of the altitude,
    electrical power (``terrafollow.vehicle.energy``) and energy, and the altitude estimate
    (delayed and low-passed true altitude, see ``VehicleParams``).
+
+A command takes effect ``latency_s`` after it is sent, at that instant: a physics step that would
+straddle it is split there.
 
 Frame: east/north/up metres; up in the DEM datum, taken as AMSL for the air density.
 """
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -78,15 +84,21 @@ class Multicopter:
 
     _STATE = ("px", "py", "pz", "vx", "vy", "vz", "ax", "ay", "az", "ux", "uy", "uz",
               "pdx", "pdy", "pdz", "vdx", "vdy", "vdz", "adx", "ady", "adz", "limx", "limy",
-              "cx", "cy", "cz", "rho", "power", "energy", "alt_est")
+              "cx", "cy", "cz", "rho", "power", "energy", "alt_est", "jz")
 
-    def __init__(self, params: VehicleParams, position_m: ArrayLike) -> None:
+    def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
+                 accel_mps2: ArrayLike | None = None) -> None:
         p = np.array(position_m, dtype=float)
         if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
             raise ConfigurationError(f"Multicopter position_m must have shape (N, 3), got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            bad = int(np.argwhere(~np.isfinite(p))[0, 0])
-            raise ConfigurationError(f"Multicopter position_m of vehicle {bad} is not finite: {p[bad]}")
+        v0 = np.zeros_like(p) if velocity_mps is None else np.array(velocity_mps, dtype=float)
+        a0 = np.zeros_like(p) if accel_mps2 is None else np.array(accel_mps2, dtype=float)
+        for name, arr in (("position_m", p), ("velocity_mps", v0), ("accel_mps2", a0)):
+            if arr.shape != p.shape:
+                raise ConfigurationError(f"Multicopter {name} must have shape {p.shape}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
+                raise ConfigurationError(f"Multicopter {name} of vehicle {bad} is not finite: {arr[bad]}")
         self.params = params
         n = p.shape[0]
         self._n = n
@@ -96,8 +108,15 @@ class Multicopter:
         s: dict[str, Any] = {name: zero for name in self._STATE}
         s["px"], s["py"], s["pz"] = conv(p[:, 0]), conv(p[:, 1]), conv(p[:, 2])
         s["pdx"], s["pdy"], s["pdz"] = s["px"], s["py"], s["pz"]
+        rho = isa_density_kgpm3(p[:, 2])
+        thrust = a0 - drag_force_n(params, v0, rho) / params.mass_kg
+        for i, axis in enumerate("xyz"):  # a vehicle already moving: its last command was that velocity
+            s[f"v{axis}"] = s[f"vd{axis}"] = s[f"c{axis}"] = conv(v0[:, i])
+            s[f"a{axis}"] = s[f"ad{axis}"] = conv(a0[:, i])
+            s[f"u{axis}"] = conv(thrust[:, i])
+        s["jz"] = s["uz"]
         s["alt_est"] = s["pz"]
-        s["rho"] = conv(isa_density_kgpm3(p[:, 2]))
+        s["rho"] = conv(rho)
         s["power"] = power_components_w(self._o, params, zero, zero, zero, zero, zero, zero, s["rho"])
         self._s = s
         self._conv = conv
@@ -106,16 +125,18 @@ class Multicopter:
         self._t_cmd = 0.0
         self._pending: list[tuple[float, Array]] = []
         self._tan_max = math.tan(math.radians(params.angle_max_deg))
+        thr_per_accel = params.mot_thst_hover / GRAVITY_MPS2
+        self._accz = (0.1 * params.psc_accz_p / thr_per_accel, 0.1 * params.psc_accz_i / thr_per_accel)
         self._hist: deque[tuple[float, Any]] = deque([(0.0, s["pz"])])
-        self._noise: Array | None = None
-        self._noise_t = 0.0
-        self._alpha_cache: tuple[float, tuple[float, float, float]] | None = None
+        self._noise: dict[str, _GaussMarkov] = {}
+        self._alpha_cache: dict[float, tuple[float, float, float]] = {}
 
     # ------------------------------------------------------------------ commands and stepping
-    def set_velocity_command(self, v_enu_mps: ArrayLike) -> None:
+    def set_velocity_command(self, v_enu_mps: ArrayLike, latency_s: float | None = None) -> None:
         """Velocity-only target (N, 3) east/north/up m/s sent at ``time_s`` (not clamped).
 
-        It takes effect ``command_latency_s`` later (link and autopilot scheduling).
+        It takes effect ``latency_s`` later (default ``command_latency_s``): the age of the
+        telemetry it was computed from plus the link and autopilot scheduling.
         """
         v = np.asarray(v_enu_mps, dtype=float)
         if v.shape != (self._n, 3):
@@ -123,21 +144,27 @@ class Multicopter:
         if not np.all(np.isfinite(v)):
             bad = int(np.argwhere(~np.isfinite(v))[0, 0])
             raise ConfigurationError(f"velocity command of vehicle {bad} is not finite: {v[bad]}")
-        self._pending.append((self._t + self.params.command_latency_s, v.copy()))
+        latency = self.params.command_latency_s if latency_s is None else float(latency_s)
+        if not latency >= 0 or not math.isfinite(latency):
+            raise ConfigurationError(f"command latency must be finite and >= 0 s, got {latency_s!r}")
+        self._pending.append((self._t + latency, v.copy()))
+        self._pending.sort(key=lambda item: item[0])
 
     def advance(self, duration_s: float) -> None:
         """Integrate ``duration_s`` seconds (>= 0) in physics steps; a last partial step if needed."""
         if not duration_s >= 0 or not math.isfinite(duration_s):
             raise ConfigurationError(f"advance duration must be finite and >= 0 s, got {duration_s!r}")
         dt = self.params.physics_dt_s
-        n_full = int(duration_s / dt + 1e-9)
-        rest = duration_s - n_full * dt
         s = self._s
         s["rho"] = self._conv(isa_density_kgpm3(np.atleast_1d(s["pz"])))
-        for _ in range(n_full):
-            self._step(dt)
-        if rest > 1e-9:
-            self._step(rest)
+        t_end = self._t + duration_s
+        while self._t < t_end - 1e-9:
+            h = min(dt, t_end - self._t)
+            if self._pending:  # end the step where the next command takes effect
+                due = self._pending[0][0] - self._t
+                if 1e-9 < due < h - 1e-9:
+                    h = due
+            self._step(h)
         # power once per advance (trapezoid over the interval): it varies slowly against 200 ms,
         # and it is a quarter of the cost of a physics step
         power = power_components_w(self._o, self.params, s["vx"], s["vy"], s["vz"], s["ax"], s["ay"], s["az"], s["rho"])
@@ -145,15 +172,20 @@ class Multicopter:
         s["power"] = power
 
     def _alphas(self, dt: float) -> tuple[float, float, float]:
-        if self._alpha_cache is not None and self._alpha_cache[0] == dt:
-            return self._alpha_cache[1]
+        cached = self._alpha_cache.get(dt)
+        if cached is not None:
+            return cached
         prm = self.params
 
         def alpha(tc: float) -> float:
             return 1.0 - math.exp(-dt / tc) if tc > 0 else 1.0
 
-        out = (alpha(prm.atc_input_tc_s), alpha(prm.thrust_time_constant_s), alpha(prm.sensing_lag_s))
-        self._alpha_cache = (dt, out)
+        kacc = self._accz[0]
+        decay_z = math.exp(-dt * (1.0 + kacc) / prm.thrust_time_constant_s) if prm.thrust_time_constant_s > 0 else 0.0
+        out = (alpha(prm.atc_input_tc_s), decay_z, alpha(prm.sensing_lag_s))
+        if len(self._alpha_cache) > 16:
+            self._alpha_cache.clear()
+        self._alpha_cache[dt] = out
         return out
 
     def _step(self, dt: float) -> None:
@@ -201,8 +233,8 @@ class Multicopter:
         kvh, kvz = prm.psc_velxy_p, prm.psc_velz_p
         ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
         ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
-        ucz = adz + kvz * (vdz + kz * (pdz - pz) - vz) - gz
-        h_max = (GRAVITY_MPS2 + ucz) * self._tan_max
+        atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
+        h_max = (GRAVITY_MPS2 + s["uz"]) * self._tan_max
         h_len = o.sqrt(ucx * ucx + ucy * ucy)
         sat = h_len > h_max
         self._any_lim = o.any_true(sat)
@@ -213,7 +245,13 @@ class Multicopter:
         a_h, a_z, a_alt = self._alphas(dt)
         ux = s["ux"] + a_h * (ucx - s["ux"])
         uy = s["uy"] + a_h * (ucy - s["uy"])
-        uz = s["uz"] + a_z * (ucz - s["uz"])
+        kacc, iacc = self._accz
+        if kacc > 0:  # ArduCopter's acceleration PI around the hover throttle
+            eq = (kacc * (atz - gz) + s["jz"]) / (1.0 + kacc)
+            uz = eq + (s["uz"] - eq) * a_z
+            s["jz"] = s["jz"] + iacc * (atz - uz - gz) * dt
+        else:  # an ideal acceleration loop: thrust follows the target (drag compensated) after the motor lag
+            uz = (atz - gz) + (s["uz"] - (atz - gz)) * a_z
 
         # 5. rigid body
         ax, ay, az = ux + gx, uy + gy, uz + gz
@@ -291,27 +329,44 @@ class Multicopter:
         t1, z1 = hist[1]
         return z0 + (target - t0) / (t1 - t0) * (z1 - z0)
 
-    def sense(self, rng: np.random.Generator | None = None) -> Sensed:
-        """Sensed state now: GNSS position and the altitude estimate; noise only with ``rng``."""
+    def sense(self, rng: np.random.Generator | Sequence[np.random.Generator] | None = None) -> Sensed:
+        """Sensed state now: GNSS position and the altitude estimate; noise only with ``rng``.
+
+        One generator: one noise draw shared by every vehicle (common random numbers), so a
+        vehicle's noise does not depend on which others share its batch. A sequence of N
+        generators: each vehicle its own stream.
+        """
         prm = self.params
         pos = self.position_m
         alt = self._vec("alt_est")
         if rng is not None:
-            if prm.gnss_noise_m > 0:
-                pos[:, :2] += rng.normal(0.0, prm.gnss_noise_m, size=(self._n, 2))
-            if prm.baro_noise_m > 0:
-                alt += self._baro_noise(rng)
+            streams = (rng,) if isinstance(rng, np.random.Generator) else tuple(rng)
+            if len(streams) not in (1, self._n):
+                raise ConfigurationError(f"sense takes one generator or {self._n}, got {len(streams)}")
+            for key, sigma, tc, target in (("east", prm.gnss_noise_m, prm.gnss_noise_tc_s, pos[:, 0]),
+                                           ("north", prm.gnss_noise_m, prm.gnss_noise_tc_s, pos[:, 1]),
+                                           ("alt", prm.baro_noise_m, prm.baro_noise_tc_s, alt)):
+                if sigma > 0:
+                    process = self._noise.setdefault(key, _GaussMarkov(sigma, tc))
+                    target += process.sample(streams, self._t)
         return Sensed(time_s=self._t, position_m=pos, alt_m=alt)
 
-    def _baro_noise(self, rng: np.random.Generator) -> Array:
-        """Altitude-estimate error (N,): first-order Gauss-Markov, std ``baro_noise_m``, correlation
-        time ``baro_noise_tc_s`` (the EKF smooths the barometer), advanced to ``time_s``."""
-        prm = self.params
-        if self._noise is None:
-            self._noise = rng.normal(0.0, prm.baro_noise_m, size=self._n)
-        elif self._t > self._noise_t:
-            decay = math.exp(-(self._t - self._noise_t) / prm.baro_noise_tc_s)
-            self._noise = decay * self._noise + rng.normal(0.0, prm.baro_noise_m * math.sqrt(1.0 - decay * decay),
-                                                           size=self._n)
-        self._noise_t = self._t
-        return self._noise.copy()
+
+class _GaussMarkov:
+    """First-order Gauss-Markov error, std ``sigma`` and correlation time ``tc_s`` (0: white),
+    advanced to each sample time; one value per random stream."""
+
+    def __init__(self, sigma: float, tc_s: float) -> None:
+        self.sigma, self.tc_s = sigma, tc_s
+        self.value: Array | None = None
+        self.t_s = 0.0
+
+    def sample(self, streams: tuple[np.random.Generator, ...], t_s: float) -> Array:
+        draw = np.array([g.standard_normal() for g in streams])
+        if self.value is None or self.tc_s <= 0:
+            self.value = self.sigma * draw
+        elif t_s > self.t_s:
+            decay = math.exp(-(t_s - self.t_s) / self.tc_s)
+            self.value = decay * self.value + self.sigma * math.sqrt(1.0 - decay * decay) * draw
+        self.t_s = t_s
+        return self.value.copy()

@@ -14,7 +14,7 @@ from terrafollow.errors import ConfigurationError
 
 GRAVITY_MPS2 = 9.80665
 
-_MAY_BE_ZERO = frozenset({"gnss_noise_m", "baro_noise_m", "sensing_delay_s", "sensing_lag_s", "command_latency_s",
+_MAY_BE_ZERO = frozenset({"gnss_noise_m", "gnss_noise_tc_s", "baro_noise_m", "psc_accz_p", "psc_accz_i", "sensing_delay_s", "sensing_lag_s", "command_latency_s",
                           "avionics_power_w", "thrust_time_constant_s", "atc_input_tc_s", "drag_area_up_m2"})
 
 
@@ -34,15 +34,28 @@ class VehicleParams:
     - ``angle_max_deg`` [ANGLE_MAX 3000 cdeg]: lean-angle limit; with drag it sets the top speed.
     - ``guid_timeout_s`` [GUID_TIMEOUT 3 s]: without a new command for this long the vehicle brakes.
     - ``psc_posxy_p``, ``psc_velxy_p``, ``psc_posz_p``, ``psc_velz_p`` [PSC_POSXY_P 1, PSC_VELXY_P 2,
-      PSC_POSZ_P 1, PSC_VELZ_P 5]: tracking gains of the position controller (1/s). The velocity
-      integrators are modelled as converged: they cancel drag exactly.
+      PSC_POSZ_P 1, PSC_VELZ_P 5]: tracking gains of the position controller (1/s). The horizontal
+      velocity integrators are modelled as converged: they cancel drag exactly.
     - ``atc_input_tc_s`` [ATC_INPUT_TC 0.15 s]: attitude (hence horizontal thrust) response time
       constant, a first-order lag.
-    - ``thrust_time_constant_s``: vertical thrust response (motor spin-up plus PSC_ACCZ filters),
-      first-order lag, 0.05 s.
-    - ``command_latency_s``: a velocity command acts this long after it is sent (MAVLink link and
-      autopilot scheduling), 0.05 s; with the jerk-limited lead-in it gives the SITL onset (5 % of a
-      vertical step after ~0.4 s).
+    - ``psc_accz_p``, ``psc_accz_i`` [PSC_ACCZ_P 0.5, PSC_ACCZ_I 1.0] and ``mot_thst_hover``
+      [MOT_THST_HOVER, 0.39 as SITL's quad learns it]: the vertical acceleration loop. ArduCopter
+      turns the acceleration target into throttle with a PI on the acceleration error
+      (``0.001 * PID(cm/s^2)``) around the hover throttle, so one m/s^2 of error asks
+      ``0.1 * PSC_ACCZ_P`` of throttle while one m/s^2 of thrust costs ``MOT_THST_HOVER / g``: the
+      loop answers only ``K / (1 + K)`` of a step at once (K = 0.1 PSC_ACCZ_P g / MOT_THST_HOVER,
+      0.56 here) and the integrator brings the rest in about a second. That is why the real
+      climb rate trails its target by ~0.12 s (SITL recordings) although AC_PosControl feeds the
+      desired acceleration forward. The integrator also absorbs vertical drag. ``psc_accz_p`` 0
+      (the default) stands for an ideal loop: thrust follows the target, drag compensated, after the
+      motor lag; the ``arducopter-sitl`` profile sets ArduCopter's 0.5 / 1.0.
+    - ``thrust_time_constant_s``: motor spin-up, first-order lag inside that loop, 0.05 s.
+    - ``command_latency_s``: from the instant the telemetry a command was computed from was sampled
+      to the instant the autopilot acts on the command: GLOBAL_POSITION_INT streams at 10 Hz, so
+      the newest sample is 0-100 ms old when the 5 Hz loop runs, plus ~2.5 ms of link and
+      scheduling. The SITL recordings measure 2.5-128 ms, 53 ms on average (the phase between the
+      two clocks drifts); 0.05 s by default, 0.053 s in ``arducopter-sitl``. A command takes effect
+      exactly then (the physics step is split).
 
     Airframe:
 
@@ -57,19 +70,20 @@ class VehicleParams:
     ``figure_of_merit`` (hover ideal/actual rotor power), ``induced_power_factor`` (kappa),
     ``tip_speed_mps``, ``motor_efficiency`` (motor + ESC, electrical -> shaft), ``avionics_power_w``.
 
-    Sensors: ``gnss_noise_m`` (1-sigma per horizontal axis, GNSS, 0.3 m, white at each read),
-    ``baro_noise_m`` (1-sigma of the altitude-estimate error, 0.1 m) with correlation time
-    ``baro_noise_tc_s`` (1 s: the EKF fuses barometer and accelerometers, so its altitude error
-    wanders slowly rather than jumping at every read); noise only when ``sense`` gets a generator.
-    The altitude the controller reads is the true altitude ``sensing_delay_s`` (0.1 s: telemetry
-    and EKF output delay) ago, low-passed with time constant ``sensing_lag_s`` (0.3 s: baro/EKF
-    smoothing). Both were calibrated against the SITL PD-loop step responses (limit cycle of the
-    paper's gains: 0.32 m peak-to-peak, period 1.9 s).
+    Sensors (what the companion computer reads; :mod:`terrafollow.vehicle.profiles` has the
+    sets for SITL as recorded and for a real vehicle): ``gnss_noise_m`` (1-sigma per horizontal
+    axis) with correlation time ``gnss_noise_tc_s`` (the EKF's position output wanders, it does not
+    jump at every read; 0: white); ``baro_noise_m`` (1-sigma of the altitude-estimate error) with
+    correlation time ``baro_noise_tc_s``; noise only when ``sense`` gets a generator. The altitude
+    read is the true altitude ``sensing_delay_s`` ago, low-passed with time constant
+    ``sensing_lag_s`` (0.1 s and 0.3 s by default). In SITL (noise-free barometer) the EKF altitude
+    the autopilot reports equals the simulator's true altitude to 5 cm with no lag: all four are zero
+    in ``arducopter-sitl``.
 
-    Simulation: ``physics_dt_s``, the integration step (0.05 s, four per 200 ms command period;
-    the shaping laws are continuous-time and the calibrated figures change < 3 % against 0.01 s,
-    see tests). Command latency acts on this step grid (a command takes effect at the first step
-    boundary at or after its due time).
+    Simulation: ``physics_dt_s``, the integration step, 0.05 s by default. AC_PosControl runs at
+    400 Hz and its jerk-limited shaping is not step-size invariant: replaying SITL's own commands, a
+    0.05 s step leaves the desired climb rate 0.077 m/s RMS off the autopilot's, 0.01 s (the
+    ``arducopter-sitl`` profile) 0.010 m/s.
     """
 
     wpnav_speed_up_mps: float = 2.5
@@ -85,6 +99,9 @@ class VehicleParams:
     psc_posz_p: float = 1.0
     psc_velz_p: float = 5.0
     atc_input_tc_s: float = 0.15
+    psc_accz_p: float = 0.0
+    psc_accz_i: float = 1.0
+    mot_thst_hover: float = 0.39
     thrust_time_constant_s: float = 0.05
     mass_kg: float = 3.0
     drag_area_m2: float = 0.278
@@ -97,6 +114,7 @@ class VehicleParams:
     motor_efficiency: float = 0.85
     avionics_power_w: float = 15.0
     gnss_noise_m: float = 0.3
+    gnss_noise_tc_s: float = 0.0
     baro_noise_m: float = 0.1
     baro_noise_tc_s: float = 1.0
     sensing_delay_s: float = 0.1
@@ -115,6 +133,8 @@ class VehicleParams:
                                          f"got {value!r}")
         if not 0 < self.angle_max_deg < 80:
             raise ConfigurationError(f"VehicleParams.angle_max_deg must be in (0, 80), got {self.angle_max_deg!r}")
+        if not 0 < self.mot_thst_hover < 1:
+            raise ConfigurationError(f"VehicleParams.mot_thst_hover must lie in (0, 1), got {self.mot_thst_hover!r}")
         if not 0 < self.figure_of_merit < 1 or not 0 < self.motor_efficiency <= 1:
             raise ConfigurationError("VehicleParams.figure_of_merit and motor_efficiency must lie in (0, 1]")
         if 1.0 / self.figure_of_merit < self.induced_power_factor:

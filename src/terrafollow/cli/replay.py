@@ -1,0 +1,81 @@
+"""``terrafollow replay LOG``: how well the vehicle model predicts a real flight, open and closed loop."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from terrafollow.cli._options import add_controller_arguments, add_mission_arguments, add_vehicle_arguments, open_flight
+from terrafollow.cli.common import add_dem_arguments
+from terrafollow.errors import ConfigurationError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("replay", help="replay a real flight's setpoints on the vehicle model; --closed-loop re-flies it",
+                       description="Open loop: the setpoints the autopilot received, at their times, from the logged "
+                                   "state, over sliding windows; RMS drift of position and velocity per axis. "
+                                   "Closed loop (--closed-loop --dem --mission ...): the mission re-flown in "
+                                   "simulation with the flight's start state and command latency, both flights' "
+                                   "figures side by side.")
+    p.add_argument("log", type=Path, metavar="LOG",
+                   help="a terrafollow fly CSV (its .tlog and autopilot/ DataFlash folder are found beside it), "
+                        "a .tlog, or a DataFlash .bin")
+    p.add_argument("--tlog", type=Path, help="the flight's MAVLink .tlog (default: beside LOG)")
+    p.add_argument("--dataflash", type=Path, metavar="BIN|DIR",
+                   help="the autopilot's DataFlash log: .bin, or a folder of per-message CSVs (default: autopilot/ beside LOG)")
+    p.add_argument("--window", type=float, default=20.0, metavar="S", help="drift window, s (%(default)s)")
+    p.add_argument("--closed-loop", action="store_true", help="also re-fly the mission in simulation (needs --dem, --mission)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="write the drift figure (and closed-loop logs) here")
+    add_dem_arguments(p)
+    add_mission_arguments(p)
+    add_controller_arguments(p)
+    add_vehicle_arguments(p)
+    p.set_defaults(func=run, vehicle="arducopter-sitl")
+
+
+def _sources(args) -> tuple[Path | None, Path | None, Path | None]:
+    log: Path = args.log
+    if not log.exists():
+        raise ConfigurationError(f"{log}: no such file")
+    suffix = log.suffix.lower()
+    csv_log = log if suffix == ".csv" else None
+    tlog = args.tlog or (log if suffix == ".tlog" else None)
+    dataflash = args.dataflash or (log if suffix == ".bin" else None)
+    if csv_log is not None:
+        tlog = tlog or next(iter(sorted(log.parent.glob("*.tlog"))), None)
+        dataflash = dataflash or (log.parent / "autopilot" if (log.parent / "autopilot").is_dir() else None)
+    return csv_log, tlog, dataflash
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from terrafollow.cli._options import vehicle_params
+    from terrafollow.replay import closed_loop, open_loop_drift, read_flight_log, read_record
+
+    csv_log, tlog, dataflash = _sources(args)
+    record = read_record(tlog, dataflash)
+    vehicle = vehicle_params(args)
+    drift = open_loop_drift(record, vehicle, args.window)
+    print(f"replay of {record.source}: {record.cmd_t_s.size} setpoints over {record.cmd_t_s[-1] - record.cmd_t_s[0]:.0f} s")
+    print(f"open loop, worst {args.window:g} s window: horizontal position RMS {drift.worst_horizontal_m:.2f} m, "
+          f"altitude RMS {drift.worst_altitude_m:.2f} m; median window {np.median(drift.horizontal_rms_m):.2f} m / "
+          f"{np.median(drift.altitude_rms_m):.2f} m")
+    worst_v = drift.velocity_rms_mps.max(axis=0)
+    print(f"  velocity RMS, worst window: east {worst_v[0]:.2f}, north {worst_v[1]:.2f}, up {worst_v[2]:.2f} m/s")
+    if args.out is not None:
+        from terrafollow.replay.figure import drift_figure
+
+        print(f"figure: {drift_figure(drift, args.out / 'replay_drift.png')}")
+    if args.closed_loop:
+        if csv_log is None or args.mission is None:
+            raise ConfigurationError("--closed-loop needs LOG to be the terrafollow fly CSV and --mission (and --dem)")
+        terrain, setup = open_flight(args)
+        with terrain:
+            result = closed_loop(terrain, setup.mission, setup.params, setup.vehicle, read_flight_log(csv_log), record)
+        print("closed loop (mission leg):")
+        print(result.table())
+        if args.out is not None:
+            result.simulated.write_csv(args.out / "replay_simulated.csv")
+    return 0
+
