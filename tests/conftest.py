@@ -25,3 +25,29 @@ def dem_dir() -> Path:
 @pytest.fixture
 def missions_dir() -> Path:
     return shared_file("missions")
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Headless Chromium for the report tests: Debian's ``chromium`` package, installed where missing
+    (as root, with apt-get); the test is skipped, saying why, only where it cannot be installed."""
+    import os
+    import shutil
+    import subprocess
+
+    from terrafollow.report.browser import find_chromium
+
+    found = find_chromium()
+    if found:
+        return found
+    if shutil.which("apt-get") is None or os.geteuid() != 0:
+        pytest.skip("needs Chromium: not installed, and apt-get as root is not available to install it")
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    for cmd in (["apt-get", "update"], ["apt-get", "install", "-y", "--no-install-recommends", "chromium"]):
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+        if done.returncode != 0:
+            pytest.skip(f"needs Chromium: `{' '.join(cmd)}` failed: {done.stderr.strip()[-300:]}")
+    found = find_chromium()
+    if not found:
+        pytest.skip("needs Chromium: apt-get installed the chromium package but no executable is on PATH")
+    return found
