@@ -20,6 +20,7 @@ from terrafollow.cli.common import add_dem_arguments, open_dem
 from terrafollow.errors import ConfigurationError, LinkError
 
 EXIT_NOT_LOADED = 3
+SETTLE_S = 3.0   # nothing pending for longer than ArduPilot's 2 s request interval: no further grid is coming
 
 
 def _latlon(text: str) -> tuple[float, float]:
@@ -47,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="append", default=[], metavar="LAT,LON", type=_latlon,
                    help="once the autopilot reports nothing pending, send TERRAIN_CHECK here and compare its height with the DEM")
     p.add_argument("--until-loaded", action="store_true",
-                   help=f"exit 0 once the autopilot reports 0 blocks pending (and the checks are answered); "
+                   help=f"exit 0 once the autopilot has reported 0 blocks pending for {SETTLE_S:g} s (and the checks are answered); "
                         f"exit {EXIT_NOT_LOADED} if --duration ends first")
     p.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
     p.add_argument("--source-system", type=int, default=255, help="our MAVLink system id (%(default)s)")
@@ -87,6 +88,7 @@ def _serve(ep, service, args: argparse.Namespace, log, start: float) -> int:
     next_heartbeat = 0.0
     interval_asked = False
     checks = list(args.check)
+    zero_since: float | None = None
     while args.duration is None or time.monotonic() - start < args.duration:
         now = time.monotonic()
         if now >= next_heartbeat:
@@ -101,7 +103,11 @@ def _serve(ep, service, args: argparse.Namespace, log, start: float) -> int:
             service.handle(msg)
         service.pump(ep)
         rep = service.last_report
-        loaded = rep is not None and rep.pending == 0 and rep.loaded > 0 and service.queued_blocks == 0
+        if rep is not None and rep.pending == 0 and rep.loaded > 0 and service.queued_blocks == 0:
+            zero_since = now if zero_since is None else zero_since
+        else:
+            zero_since = None
+        loaded = zero_since is not None and now - zero_since >= SETTLE_S
         if loaded and checks:
             for lat, lon in checks:
                 service.check(ep, lat, lon)
