@@ -78,6 +78,7 @@ class Session:
         self._last_gcs_heartbeat = -math.inf
         self._boot_wall: list[tuple[float, int]] = []
         self.components: list[SessionComponent] = []
+        self.listeners: list[Callable[[mavlink.MAVLink_message], None]] = []  # see every message from the target
 
     def now(self) -> float:
         """Vehicle-clock seconds since the session began."""
@@ -104,6 +105,8 @@ class Session:
                 component.handle(msg)
         for component in self.components:
             component.pump(self.ep)
+            for listener in self.listeners:
+                listener(msg)
 
     def _take(self, msg, now: float) -> None:
         tel = self.tel
