@@ -150,3 +150,29 @@ def test_fly_serves_terrain_while_it_flies(tmp_path, mulhacen):
         assert code == 0
         assert model.data_received > 0 and model.statistics()[0] == 0
         assert_grid_matches_the_dem(emu, terrain, [start, end])
+
+
+def test_fly_auto_serves_terrain_for_the_uploaded_mission(tmp_path, mulhacen):
+    """``fly --auto --serve-terrain``: the emulated AP_Terrain prefetches around the waypoints of the
+    mission fly uploads (a new upload restarts ArduPilot's mission check) and gets them from the DEM."""
+    terrain, paths = mulhacen
+    start, end = (37.0500, -3.3160), (37.0515, -3.3140)
+    route = tmp_path / "m.waypoints"
+    route.write_text("QGC WPL 110\n"
+                     f"0\t1\t0\t16\t0\t0\t0\t0\t{start[0]}\t{start[1]}\t3000\t1\n"
+                     f"1\t0\t10\t16\t0\t0\t0\t0\t{start[0]}\t{start[1]}\t40\t1\n"
+                     f"2\t0\t10\t16\t0\t0\t0\t0\t{end[0]}\t{end[1]}\t40\t1\n")
+    plan = tmp_path / "p.waypoints"
+    assert main(["plan", "--dem", *paths, "--mission", str(route), "--agl", "40", "--out", str(plan)]) == 0
+    planned = [(w.lat_deg, w.lon_deg) for w in load_mission(plan).waypoints]
+    port = free_udp_port()
+    with Emulator(EmulatorConfig(listen=f"udpout:127.0.0.1:{port}", home_lat_deg=start[0], home_lon_deg=start[1],
+                                 home_alt_m=terrain.height_m(*start), speedup=SPEEDUP, airborne_agl_m=40.0,
+                                 terrain_spacing_m=30), ground=terrain.height_m) as emu:
+        code = main(["fly", "--connect", f"udpin:127.0.0.1:{port}", "--dem", *paths, "--auto", "--plan", str(plan),
+                     "--speedup", str(SPEEDUP), "--serve-terrain", "--log", str(tmp_path / "fly.csv")])
+        model = emu.terrain.model
+        assert code == 0
+        assert np.allclose(model.mission, planned, atol=1e-6) and model.mission_checked
+        assert model.statistics()[0] == 0
+        assert_grid_matches_the_dem(emu, terrain, planned)

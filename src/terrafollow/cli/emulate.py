@@ -73,7 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="emulate AP_Terrain with this TERRAIN_SPACING: ask the ground station for terrain "
                         "(TERRAIN_REQUEST at 1 Hz, TERRAIN_REPORT), e.g. from `terrafollow serve-terrain`")
     p.add_argument("--terrain-mission", metavar="PATH",
-                   help="with --terrain-spacing: the mission whose waypoints AP_Terrain prefetches terrain for")
+                   help="with --terrain-spacing: a mission already on board, whose waypoints AP_Terrain prefetches "
+                        "terrain for until one is uploaded")
     g = p.add_argument_group("fault injection (times: vehicle s after the first velocity setpoint)")
     g.add_argument("--loss", type=float, default=0.0, metavar="FRACTION", help="drop this share of messages both ways")
     g.add_argument("--delay", type=float, default=0.0, metavar="S", help="delay every outgoing message")

@@ -42,6 +42,7 @@ from terrafollow.link.outcome import (
 )
 from terrafollow.link.recorder import FlightRecorder
 from terrafollow.link.session import Printer, Session, mode_name
+from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
@@ -89,6 +90,7 @@ class _AutoFlight:
         self.client = MissionClient(self.session)
         self.vehicle = None
         self.ground_home_m = math.nan
+        self.terrain_service = None
         self.wp_seqs = [seq for seq, it in enumerate(items, start=1) if it.command == MAV_CMD_NAV_WAYPOINT]
         self.end_seq = next((seq for seq, it in enumerate(items, start=1)
                              if it.command in (MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND)), None)
@@ -97,6 +99,9 @@ class _AutoFlight:
         code, reason = EXIT_COMPLETE, "mission complete"
         try:
             self.session.connect()
+            if self.config.serve_terrain:
+                self.terrain_service = attach_to_session(self.session, self.terrain,
+                                                         self.config.terrain_budget_bytes_per_s, self.out)
             self._prepare()
             reason = self._monitor()
         except FlightStop as stop:
@@ -107,6 +112,8 @@ class _AutoFlight:
             self.recorder.close()
             if self.session.ep is not None:
                 self.session.ep.close()
+        if self.terrain_service is not None:
+            self.out(self.terrain_service.summary())
         self.out(f"terrafollow fly --auto: exit {code}: {reason}")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, None,
                          self.config.log_path, self.config.tlog_path)

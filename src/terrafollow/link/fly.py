@@ -31,6 +31,7 @@ from terrafollow.link.outcome import (
 )
 from terrafollow.link.recorder import FlightRecorder
 from terrafollow.link.session import Printer, Session, mode_name
+from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
@@ -75,7 +76,8 @@ class _Flight:
         try:
             self.session.connect()
             if self.config.serve_terrain:
-                self._serve_terrain()
+                self.terrain_service = attach_to_session(self.session, self.terrain,
+                                                         self.config.terrain_budget_bytes_per_s, self.out)
             self._prepare()
             self._control_loop()
             if self.config.land:
@@ -98,17 +100,6 @@ class _Flight:
                          self.config.log_path, self.config.tlog_path)
 
     # -------------------------------------------------------------- set-up
-    def _serve_terrain(self) -> None:
-        """The terrain service as a session component: it answers TERRAIN_REQUEST during the whole session."""
-        from terrafollow.link.terrain_service import TerrainService, TerrainServiceConfig
-
-        s = self.session
-        service = TerrainService.from_terrain(self.terrain, TerrainServiceConfig(self.config.terrain_budget_bytes_per_s),
-                                              log=self.out, clock=s.now)
-        s.components.append(service)
-        service.ask_for_requests(s.ep)
-        self.terrain_service = service
-
     def _prepare(self) -> None:
         cfg, s = self.config, self.session
         s.request_telemetry()

@@ -101,12 +101,12 @@ class Session:
             if msg.get_srcSystem() != self.ep.target_system:
                 continue
             self._take(msg, now)
+            for listener in self.listeners:
+                listener(msg)
             for component in self.components:
                 component.handle(msg)
         for component in self.components:
             component.pump(self.ep)
-            for listener in self.listeners:
-                listener(msg)
 
     def _take(self, msg, now: float) -> None:
         tel = self.tel

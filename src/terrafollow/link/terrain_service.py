@@ -311,3 +311,12 @@ class TerrainService:
             return None
         data = [int(v) for v in grid.heights[sl].ravel()]
         return ep.conn.mav.terrain_data_encode(key[0], key[1], key[2], bit, data)
+
+
+def attach_to_session(session, terrain, budget_bytes_per_s: float, log: Callable[[str], None]) -> TerrainService:
+    """A terrain service riding on ``fly``'s MAVLink session (GUIDED or AUTO): registered as a session
+    component, budget in the session's (vehicle) seconds, and the autopilot asked for its requests."""
+    service = TerrainService.from_terrain(terrain, TerrainServiceConfig(budget_bytes_per_s), log=log, clock=session.now)
+    session.components.append(service)
+    service.ask_for_requests(session.ep)
+    return service

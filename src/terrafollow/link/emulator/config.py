@@ -27,7 +27,8 @@ class EmulatorConfig:
     step_s: physics step, vehicle seconds.
     terrain_spacing_m: TERRAIN_SPACING of an emulated AP_Terrain asking the ground station for terrain
         (TERRAIN_REQUEST, TERRAIN_REPORT); None: TERRAIN_ENABLE 0.
-    terrain_mission: the NAV_WAYPOINT positions (lat, lon degrees) AP_Terrain prefetches terrain for.
+    terrain_mission: the NAV_WAYPOINT positions (lat, lon degrees) AP_Terrain prefetches terrain for
+        until a mission is uploaded (a mission already stored on the autopilot).
     mission_items_max: mission storage in items, home included (ArduCopter on a 16 kB-storage board: ~700).
     """
 

@@ -49,7 +49,7 @@ class Emulator:
         self.terrain: TerrainProtocol | None = None
         if config.terrain_spacing_m is not None:
             self.terrain = TerrainProtocol(self.copter, self.wire, self.streams, config.terrain_spacing_m,
-                                           config.terrain_mission)
+                                           self.mission, config.terrain_mission)
             self.terrain.install(self.dispatcher)
             self.step_hooks.append(self.terrain.tick)
         self._thread: threading.Thread | None = None

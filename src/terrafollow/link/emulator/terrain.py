@@ -3,8 +3,10 @@
 
 TERRAIN_REQUEST and TERRAIN_REPORT are streams (1 Hz, as ArduPilot's MSG_TERRAIN_REQUEST /
 MSG_TERRAIN_REPORT slots; MAV_CMD_SET_MESSAGE_INTERVAL changes them); ``AP_Terrain::update`` runs
-once a vehicle second; TERRAIN_DATA and TERRAIN_CHECK are handled as they come. The mission whose
-waypoints are prefetched is ``EmulatorConfig.terrain_mission`` (the NAV_WAYPOINTs as if uploaded).
+once a vehicle second; TERRAIN_DATA and TERRAIN_CHECK are handled as they come. The waypoints whose
+terrain is prefetched are the NAV_WAYPOINT / NAV_SPLINE_WAYPOINT items of the mission uploaded to the
+emulator (``MissionProtocol``; a new upload or a clear restarts the check, as ArduPilot's
+``last_change_time_ms``), and before any upload ``EmulatorConfig.terrain_mission``.
 """
 
 from __future__ import annotations
@@ -12,24 +14,28 @@ from __future__ import annotations
 from terrafollow.link.emulator.ap_terrain import ApTerrain
 from terrafollow.link.emulator.copter import EmulatedCopter
 from terrafollow.link.emulator.dispatch import Dispatcher
+from terrafollow.link.emulator.mission import MissionProtocol
 from terrafollow.link.emulator.streams import TelemetryStreams
 from terrafollow.link.emulator.wire import Wire
 from terrafollow.link.mav import mavlink
 
 _UPDATE_INTERVAL_S = 1.0
+_WAYPOINT_COMMANDS = (16, 82)   # MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_SPLINE_WAYPOINT (TerrainMission.cpp)
 
 
 class TerrainProtocol:
     """AP_Terrain with TERRAIN_SPACING ``spacing_m`` on the emulator's link."""
 
     def __init__(self, copter: EmulatedCopter, wire: Wire, streams: TelemetryStreams, spacing_m: int,
-                 mission: tuple[tuple[float, float], ...] = ()) -> None:
+                 missions: MissionProtocol, initial_mission: tuple[tuple[float, float], ...] = ()) -> None:
         self.copter = copter
         self.wire = wire
         self.streams = streams
+        self.missions = missions
+        self._items_seen = missions.items
         self.model = ApTerrain(spacing_m)
         self.model.home = (copter.config.home_lat_deg, copter.config.home_lon_deg)
-        self.model.set_mission(list(mission))
+        self.model.set_mission(list(initial_mission))
         self._next_update_s = 0.0
 
     def install(self, dispatcher: Dispatcher) -> None:
@@ -49,6 +55,10 @@ class TerrainProtocol:
         if self.copter.t_s + 1e-9 < self._next_update_s:
             return
         self._next_update_s = self.copter.t_s + _UPDATE_INTERVAL_S
+        if self.missions.items is not self._items_seen:   # an upload or a clear replaces the list
+            self._items_seen = self.missions.items
+            self.model.set_mission([(it.params[4], it.params[5]) for it in self._items_seen
+                                    if it.command in _WAYPOINT_COMMANDS and (it.params[4], it.params[5]) != (0.0, 0.0)])
         lat, lon, _ = self._where()
         self.model.update(self.copter.t_s, lat, lon)
 
