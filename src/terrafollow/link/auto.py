@@ -18,7 +18,8 @@
    disarm before the mission's landing: exit 11, nothing more is sent); telemetry lost: exit 12, the
    autopilot's failsafe is in charge; height above the DEM below ``limits.min_clearance_m``, a GNSS
    jump, ground off the DEM (under the vehicle or within stopping distance): BRAKE (LOITER if
-   refused) and exit 13; low battery: LAND and exit 13;
+   refused) and exit 13 (the clearance is not checked during the plan's own final RTL / LAND); low
+   battery: LAND and exit 13;
 6. complete when the last waypoint is reached (the vehicle then holds in AUTO), or, when the plan
    ends with RTL or LAND, when the vehicle has landed and disarmed.
 """
@@ -261,7 +262,10 @@ class _AutoFlight:
             raise FlightStop(EXIT_PILOT_TAKEOVER, "vehicle disarmed before the mission ended")
 
     def _clearance(self, sample: Sample) -> SafetyStop | None:
-        if sample.ground_m is None:
+        """Below the minimum clearance, except during the plan's own RTL / LAND at the end."""
+        cur = self.client.current_seq
+        landing = self.end_seq is not None and cur is not None and cur >= self.end_seq
+        if sample.ground_m is None or landing:
             return None
         agl = sample.alt_m - sample.ground_m
         need = self.config.limits.min_clearance_m
