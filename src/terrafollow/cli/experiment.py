@@ -4,6 +4,9 @@
 true AGL error) for each look-ahead distance, one batched simulation.
 ``adjustment``: Tables 2 and 4, horizontal and vertical distance, flight time and energy
 without adjustment (altitude held from take-off, as a plain autopilot) and with it.
+``modes``: real-time following (each of ``--controllers``) against the mission pre-planned by
+``terrafollow plan`` at each of ``--tolerances`` and flown in AUTO (``terrafollow.analysis.modes``):
+AGL error, minimum AGL, flight time, energy, waypoints; ``--speed`` is the speed of every mode.
 """
 
 from __future__ import annotations
@@ -53,6 +56,17 @@ def register(sub: argparse._SubParsersAction) -> None:
             q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
                            help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
         q.set_defaults(func=run)
+    from terrafollow.analysis.modes import CONTROLLERS
+
+    q = kinds.add_parser("modes", help="real-time following vs pre-planned AUTO missions at several tolerances")
+    add_flight_arguments(q)
+    q.set_defaults(speed=10.0)
+    q.add_argument("--out", type=Path, default=Path("out/experiment-modes"), help="output folder (%(default)s)")
+    q.add_argument("--tolerances", type=_distances, default=_distances("2,5,10"), metavar="SPEC",
+                   help="plan tolerances, m: a comma list or START:STOP:STEP (2,5,10)")
+    q.add_argument("--controllers", default="paper", metavar="NAMES",
+                   help=f"real-time controllers, comma-separated, of: {', '.join(CONTROLLERS)} (%(default)s)")
+    q.set_defaults(func=run_modes)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,4 +100,29 @@ def run(args: argparse.Namespace) -> int:
     print(table)
     print(tail)
     print(f"written: {csv_path}, {args.out / 'table.md'}")
+    return 0
+
+
+def run_modes(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.modes import CONTROLLERS, modes_experiment, modes_markdown
+
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if unknown:
+        raise ConfigurationError(f"--controllers: unknown {unknown}; known: {', '.join(CONTROLLERS)}")
+    if np.any(args.tolerances <= 0):
+        raise ConfigurationError("--tolerances must be > 0 m")
+    terrain, setup = open_flight(args)
+    with terrain:
+        args.out.mkdir(parents=True, exist_ok=True)
+        mission, agl = setup.mission, setup.agl_m
+        print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m, {args.speed:g} m/s")
+        rows = modes_experiment(terrain, mission, agl, args.speed, setup.vehicle,
+                                controllers=[CONTROLLERS[n] for n in names], tolerances_m=args.tolerances,
+                                workdir=args.out, seed=args.seed)
+    table = modes_markdown(rows)
+    (args.out / "table.md").write_text(table + "\n")
+    csv_path = write_rows_csv(rows, args.out / "modes.csv")
+    print(table)
+    print(f"written: {csv_path}, {args.out / 'table.md'}, planned missions plan-<tolerance>m.plan")
     return 0
