@@ -60,8 +60,9 @@ def terrain(tmp_path_factory):
         yield t
 
 
-def write_mission(tmp_path: Path, points_en: list[tuple[float, float]], name: str = "m.waypoints") -> Path:
-    lat, lon = FRAME.to_geodetic([p[0] for p in points_en], [p[1] for p in points_en])
+def write_mission(tmp_path: Path, points_en: list[tuple[float, float]], name: str = "m.waypoints",
+                  frame: LocalFrame = FRAME) -> Path:
+    lat, lon = frame.to_geodetic([p[0] for p in points_en], [p[1] for p in points_en])
     lines = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{lat[0]:.8f}\t{lon[0]:.8f}\t300\t1"]
     for i, (la, lo) in enumerate(zip(lat, lon), start=1):
         lines.append(f"{i}\t0\t10\t16\t0\t0\t0\t0\t{la:.8f}\t{lo:.8f}\t{AGL_M:g}\t1")  # frame 10: terrain alt
@@ -81,7 +82,7 @@ def controller(**kw) -> ControllerParams:
 
 
 def run_flight(tmp_path, terrain, mission_path, *, faults=Faults(), airborne_agl_m=AGL_M, start_en=(0.0, 0.0),
-               emu_kwargs=None, udp=False, **fly_kwargs):
+               emu_kwargs=None, udp=False, preflight=None, **fly_kwargs):
     """Fly ``mission_path`` against a fresh emulator; returns (FlyResult, Emulator, FlightLog or None, output lines).
 
     TCP as with SITL (emulator listens, fly connects), or with ``udp`` as with a telemetry radio
@@ -89,7 +90,7 @@ def run_flight(tmp_path, terrain, mission_path, *, faults=Faults(), airborne_agl
     port = free_port(socket.SOCK_DGRAM if udp else socket.SOCK_STREAM)
     listen, connect = ((f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}") if udp
                        else (f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"))
-    lat, lon = FRAME.to_geodetic(*start_en)
+    lat, lon = (fly_kwargs.pop("frame", FRAME)).to_geodetic(*start_en)
     emu = Emulator(EmulatorConfig(listen=listen, home_lat_deg=float(lat), home_lon_deg=float(lon),
                                   home_alt_m=terrain.height_m(float(lat), float(lon)), speedup=SPEEDUP,
                                   airborne_agl_m=airborne_agl_m, faults=faults, **(emu_kwargs or {})),
@@ -100,7 +101,7 @@ def run_flight(tmp_path, terrain, mission_path, *, faults=Faults(), airborne_agl
                tlog_path=tmp_path / "fly.tlog", heartbeat_timeout_s=10.0)
     cfg.update(fly_kwargs)
     with emu:
-        result = fly(terrain, load_mission(mission_path), FlyConfig(**cfg), out=lines.append)
+        result = fly(terrain, load_mission(mission_path), FlyConfig(**cfg), out=lines.append, preflight=preflight)
     log = FlightLog.read_csv(cfg["log_path"]) if result.rows else None
     return result, emu, log, lines
 
@@ -181,6 +182,41 @@ def test_takeoff_waits_for_prearm_then_lands_via_the_cli(tmp_path, terrain, shor
     # set before GUIDED was entered, so the flight flew with it
     assert events(emu, "param WPNAV_ACCEL_Z = 150")[0] < events(emu, "mode GUIDED")[0]
     assert emu.active_vehicle_params.wpnav_accel_z_mps2 == 1.5
+
+
+def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_position(tmp_path):
+    """Issue 8: at Mulhacén's 2506 m home the lean-limited top speed is ~11.3 m/s (thinner air), not
+    the sea-level 10.0 m/s; the autopilot reports altitude 0 until its EKF has a position (SITL ~10 s)."""
+    from conftest import shared_file
+
+    from terrafollow.safety.preflight import check_mission
+    from terrafollow.vehicle import VehicleParams
+    from terrafollow.vehicle.multicopter import max_level_speed_mps
+
+    home = (37.028, -3.322)  # the SITL recording mulhacen_paper_L4's home, 2506 m AMSL
+    frame = LocalFrame(*home)
+    mission = write_mission(tmp_path, [(0.0, 0.0), (0.0, 120.0)], frame=frame)
+    seen: list[float] = []
+
+    def preflight(terrain, mission, limits, vehicle):
+        seen.append(limits.speed_mps)
+        return check_mission(terrain, mission, limits, vehicle)
+
+    fast = ControllerParams(target_agl_m=AGL_M, max_v_hor_mps=15.0, steering="leg")
+    with Terrain.open([shared_file("dem", "N37W004.hgt")]) as terrain:
+        result, emu, _, lines = run_flight(
+            tmp_path, terrain, mission, airborne_agl_m=None, frame=frame, controller=fast, takeoff=True,
+            limits=CommandLimits(min_clearance_m=MIN_CLEARANCE_M, max_horizontal_mps=15.0),
+            emu_kwargs={"position_delay_s": 6.0, "prearm_delay_s": 8.0}, max_time_s=5.0, preflight=preflight)
+        ground_m = terrain.height_m(*home)
+    assert result.exit_code == EXIT_SAFETY_STOP and "time limit" in result.reason, result.reason
+    sea_level = 0.9 * float(max_level_speed_mps(VehicleParams(), 0.0))
+    expected = 0.9 * float(max_level_speed_mps(VehicleParams(), ground_m))
+    assert ground_m == pytest.approx(2506.0, abs=2.0) and expected > sea_level + 1.0
+    assert result.commanded_speed_mps == pytest.approx(expected, rel=0.01)
+    assert seen == [pytest.approx(result.commanded_speed_mps)]  # the pre-flight check judged the same speed
+    assert emu.setpoints_received > 0
+    assert any("waiting for the autopilot's position estimate" in line for line in lines)
 
 
 def test_pilot_takeover_stops_commands_within_one_period(tmp_path, terrain, two_legs):

@@ -55,6 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speedup", type=float, default=1.0, help="vehicle seconds per wall second; fly needs the same --speedup (%(default)s)")
     p.add_argument("--prearm-delay", type=float, default=0.0, metavar="S",
                    help="refuse arming ('Arm: Need Position Estimate') for this long after boot, s (%(default)s; SITL ~40)")
+    p.add_argument("--position-delay", type=float, default=0.0, metavar="S",
+                   help="report position and altitude 0 (no EKF position yet, as ArduPilot) for this long after boot, "
+                        "s (%(default)s; SITL ~10)")
     p.add_argument("--airborne", type=float, metavar="AGL_M", help="start armed in GUIDED hovering this high above home")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help=f"ArduPilot parameter override, ArduPilot units; known: {', '.join(sorted(ARDUCOPTER_DEFAULTS))}")
@@ -106,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
             home_alt = terrain.height_m(home_lat, home_lon) if terrain is not None else 0.0
         config = EmulatorConfig(listen=args.listen, home_lat_deg=home_lat, home_lon_deg=home_lon,
                                 home_alt_m=float(home_alt), speedup=args.speedup, prearm_delay_s=args.prearm_delay,
+                                position_delay_s=args.position_delay,
                                 params=parse_params(args.param), airborne_agl_m=args.airborne,
                                 signing_key=signing_key(args.signing_key) if args.signing_key else None,
                                 faults=Faults(**faults))

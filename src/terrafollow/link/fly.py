@@ -65,6 +65,7 @@ class _Flight:
         self.recorder = FlightRecorder(config.controller.period_s, config.altitude_source)
         self.vehicle: VehicleParams | None = None
         self.speed_mps: float | None = None
+        self.reach_mps = math.nan
         self.ground_home_m = math.nan
         self.limits = config.limits
 
@@ -101,6 +102,7 @@ class _Flight:
         s.read_params(LIMIT_PARAMS)
         if cfg.set_params:
             s.set_params(cfg.set_params)
+        s.wait_position_estimate(cfg.arm_timeout_s)
         self._configure_from_vehicle()
         self._preflight()
         enter_flight(s, cfg, self.limits)
@@ -110,15 +112,16 @@ class _Flight:
     def _configure_from_vehicle(self) -> None:
         cfg, s = self.config, self.session
         self.vehicle = vehicle_params_from_autopilot({**ARDUCOPTER_DEFAULTS, **s.tel.params})
-        alt_amsl = s.tel.amsl_alt_m if math.isfinite(s.tel.amsl_alt_m) else 0.0
+        alt_amsl = s.tel.amsl_alt_m  # the EKF's altitude: wait_position_estimate saw it reported
         reachable = float(max_level_speed_mps(self.vehicle, alt_amsl))
+        self.reach_mps = reachable
         cap = cfg.speed_margin * reachable
         wanted = float(np.max(np.asarray(cfg.controller.max_v_hor_mps, float)))
         speed = min(wanted, cap, cfg.limits.max_horizontal_mps)
         if wanted > cap:
             self.out(f"mission asks {wanted:g} m/s but the vehicle reaches {reachable:.1f} m/s at ANGLE_MAX "
-                     f"{self.vehicle.angle_max_deg:g} deg: commanding {speed:.1f} m/s (beyond the lean limit "
-                     "ArduCopter ignores direction changes)")
+                     f"{self.vehicle.angle_max_deg:g} deg and {alt_amsl:.0f} m AMSL: commanding {speed:.1f} m/s "
+                     "(beyond the lean limit ArduCopter ignores direction changes)")
         self.speed_mps = speed
         ctrl = cfg.controller
         if ctrl.steering != "leg" or ctrl.cross_track_gain_per_s <= 0:
@@ -181,7 +184,7 @@ class _Flight:
         s, stream = self.session, self.stream
         ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
                                           self.terrain.local_ground(self.frame), n=1)
-        sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle)
+        sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
         t0 = stream.start()
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
                  f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground")

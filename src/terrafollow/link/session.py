@@ -46,6 +46,7 @@ class Telemetry:
     boot_ms: int | None = None
     position_t: float = -math.inf
     position_seq: int = 0
+    has_estimate: bool = False
     battery_pct: int = -1
     voltage_v: float = math.nan
     current_a: float = math.nan
@@ -108,6 +109,7 @@ class Session:
             tel.v_ned_mps = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
             tel.position_t = now
             tel.position_seq += 1
+            tel.has_estimate = msg.lat != 0 or msg.lon != 0  # ArduPilot sends zeros before the EKF has a position
             if len(self._boot_wall) < 200:
                 self._boot_wall.append((time.monotonic(), tel.boot_ms))
         elif kind == "SYS_STATUS":
@@ -194,6 +196,18 @@ class Session:
         if not self.wait(lambda: self.tel.position_seq >= 3, 5.0):
             raise LinkError("no GLOBAL_POSITION_INT telemetry after requesting it at "
                             f"{cfg.telemetry_rate_hz:g} Hz")
+
+    def wait_position_estimate(self, timeout_s: float) -> None:
+        """Wait until GLOBAL_POSITION_INT carries the EKF's position (ArduPilot reports lat, lon and
+        altitudes 0 before it has one, ~10 s after boot on SITL); LinkError after ``timeout_s``."""
+        if self.tel.has_estimate:
+            return
+        self.out(f"waiting for the autopilot's position estimate (up to {timeout_s:g} s)")
+        if not self.wait(lambda: self.tel.has_estimate, timeout_s, poll_s=0.05):
+            raise LinkError(f"the autopilot reported no position estimate within {timeout_s:g} s "
+                            "(GLOBAL_POSITION_INT still at 0, 0): GNSS fix / EKF origin missing")
+        self.out(f"position estimate: {self.tel.lat_deg:.7f}, {self.tel.lon_deg:.7f}, "
+                 f"{self.tel.amsl_alt_m:.1f} m AMSL")
 
     def check_clock(self) -> None:
         """Refuse a ``speedup`` that does not match the vehicle's clock (30 % tolerance)."""

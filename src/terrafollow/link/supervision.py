@@ -31,7 +31,6 @@ from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import GUIDED
 from terrafollow.link.outcome import EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, FlightStop
 from terrafollow.link.session import Telemetry, mode_name
-from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
 
@@ -74,14 +73,15 @@ def check_pilot(tel: Telemetry) -> None:
 class Supervisor:
     """The safety checks of one flight, with the state they keep between ticks."""
 
-    def __init__(self, config: FlyConfig, terrain, frame: LocalFrame, vehicle: VehicleParams) -> None:
+    def __init__(self, config: FlyConfig, terrain, frame: LocalFrame, vehicle: VehicleParams,
+                 reach_mps: float) -> None:
         self.config = config
         self.terrain = terrain
         self.frame = frame
         self.vehicle = vehicle
         self.last_ground_m: float | None = None
         self._last_pos: tuple[float, float, int, int] | None = None  # east, north, time_boot_ms, seq
-        self._reach_mps = float(max_level_speed_mps(vehicle, 0.0))
+        self._reach_mps = float(reach_mps)  # lean-limited top speed at the vehicle's altitude, m/s
         self.checks: list[SampleCheck] = [self.gnss_jump, self.dem_under_vehicle, self.dem_ahead, self.battery]
         self.command_checks: list[CommandCheck] = [self.look_ahead_on_dem]
 

@@ -20,6 +20,9 @@ class EmulatorConfig:
     home_lat_deg, home_lon_deg: WGS84 degrees; home_alt_m: ground height at home, m AMSL (DEM datum).
     speedup: vehicle seconds per wall second (1 = real time).
     prearm_delay_s: vehicle seconds after boot before arming is allowed (SITL: ~40 s of EKF start).
+    position_delay_s: vehicle seconds after boot before the EKF has a position: until then
+        GLOBAL_POSITION_INT reports lat, lon and altitudes 0, as ArduPilot does (SITL: ~10 s), and
+        arming is refused.
     params: ArduPilot parameter overrides (ArduPilot units).
     airborne_agl_m: start armed, hovering this high above home in ``airborne_mode`` (None: disarmed on
         the ground in STABILIZE).
@@ -32,6 +35,7 @@ class EmulatorConfig:
     home_alt_m: float = 0.0
     speedup: float = 1.0
     prearm_delay_s: float = 0.0
+    position_delay_s: float = 0.0
     params: dict[str, float] = field(default_factory=dict)
     airborne_agl_m: float | None = None
     airborne_mode: str = "GUIDED"

@@ -2,7 +2,8 @@
 velocity setpoints.
 
 - MAV_CMD_COMPONENT_ARM_DISARM: arming is refused with COMMAND_ACK FAILED and the STATUSTEXT
-  "Arm: Need Position Estimate" until ``prearm_delay_s`` after boot, and in modes that cannot arm;
+  "Arm: Need Position Estimate" until ``prearm_delay_s`` (and ``position_delay_s``) after boot, and in
+  modes that cannot arm;
   arming sets home; disarming only on the ground (or forced with 21196);
 - MAV_CMD_NAV_TAKEOFF only in GUIDED, armed and landed; MAV_CMD_NAV_LAND switches to LAND;
 - SET_MODE and MAV_CMD_DO_SET_MODE;
@@ -51,7 +52,7 @@ class GuidedCommands:
         if p[0] == 1.0:
             if c.armed:
                 w.ack(command, mavlink.MAV_RESULT_ACCEPTED)
-            elif c.t_s < c.config.prearm_delay_s:
+            elif c.t_s < max(c.config.prearm_delay_s, c.config.position_delay_s):
                 w.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
                 w.ack(command, mavlink.MAV_RESULT_FAILED)
                 c.event("arming refused: pre-arm checks")

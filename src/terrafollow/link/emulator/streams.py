@@ -116,8 +116,11 @@ class TelemetryStreams:
         return None
 
     def _encode_gpi(self, pos: np.ndarray, vel: np.ndarray) -> mavlink.MAVLink_message:
-        """GLOBAL_POSITION_INT as the EKF would report it: the model's sensed (noisy, delayed) state."""
+        """GLOBAL_POSITION_INT as the EKF would report it: the model's sensed (noisy, delayed) state;
+        all zeros before the EKF has a position (ArduPilot sends its zero-initialised location)."""
         c = self.copter
+        if c.t_s < c.config.position_delay_s:
+            return self.wire.mav.global_position_int_encode(self._boot_ms(), 0, 0, 0, 0, 0, 0, 0, 0)
         sensed = c.veh.sense(self._rng)
         east = float(sensed.position_m[0, 0]) + self.faults.gnss_offset_east_m
         north = float(sensed.position_m[0, 1])
