@@ -289,6 +289,33 @@ def test_leaving_the_dem_stops_and_climbs_never_descends(tmp_path, terrain):
     assert_clearance_kept(emu)
 
 
+def test_a_vehicle_that_stops_obeying_is_a_safety_stop_within_the_progress_bound(tmp_path, terrain, two_legs):
+    from terrafollow.link.watchdog import progress_bound_s
+
+    result, emu, log, _ = run_flight(tmp_path, terrain, two_legs, faults=Faults(stuck_at_s=6.0), max_time_s=30.0)
+    assert result.exit_code == EXIT_SAFETY_STOP and "no progress along the route" in result.reason, result.reason
+    bound = progress_bound_s(SPEED_MPS, emu.active_vehicle_params.wpnav_accel_mps2, 1.0)
+    assert 7.0 < bound < 10.0   # 3 x 10 m / 8 m/s + 8 / 2.5 s + 1 s hold
+    t_stop = float(log.t_s[-1]) - 3.0  # stop_hold_s of hold rows follow the stop
+    assert 6.0 + bound - 1.0 < t_stop < 6.0 + bound + 2.5, t_stop
+    assert_clearance_kept(emu)
+
+
+@pytest.mark.parametrize("text", [True, False], ids=["statustext", "landed-state"])
+def test_ground_contact_while_following_stops_and_lands(tmp_path, terrain, two_legs, text):
+    result, emu, _, lines = run_flight(tmp_path, terrain, two_legs, faults=Faults(ground_at_s=5.0, ground_text=text),
+                                       max_time_s=30.0)
+    assert result.exit_code == EXIT_SAFETY_STOP, result.reason
+    if text:
+        assert "ground contact" in result.reason and "SIM Hit ground" in result.reason
+    else:
+        assert "on the ground (EXTENDED_SYS_STATE" in result.reason
+    assert "landing" in result.reason and events(emu, "mode LAND")
+    hit = events(emu, "hit the ground")[0]
+    # noticed within a second: STATUSTEXT at once, EXTENDED_SYS_STATE at 2 Hz, plus the 3 s stop hold
+    assert events(emu, "mode LAND")[0] - hit < 3.0 + 1.5
+
+
 def test_refuses_a_vehicle_flying_in_another_mode(tmp_path, terrain, short_leg):
     result, emu, _, _ = run_flight(tmp_path, terrain, short_leg, emu_kwargs={"airborne_mode": "LOITER"})
     assert result.exit_code == EXIT_PREFLIGHT_REFUSED and "LOITER, not GUIDED" in result.reason
@@ -309,7 +336,7 @@ def test_signing_key_mismatch_is_refused_and_matching_key_flies_over_a_lossy_udp
 def test_tlog_records_both_directions(tmp_path, terrain, two_legs):
     from terrafollow.link.mav import mavutil
 
-    run_flight(tmp_path, terrain, two_legs, faults=Faults(pilot_mode_at_s=2.0))
+    run_flight(tmp_path, terrain, two_legs, faults=Faults(pilot_mode_at_s=4.0))
     counts: dict[str, int] = {}
     tlog = mavutil.mavlink_connection(str(tmp_path / "fly.tlog"))
     while (m := tlog.recv_match()) is not None:

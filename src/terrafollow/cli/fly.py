@@ -69,6 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="battery below this (or an autopilot low-battery warning): safety stop (%(default)s)")
     s.add_argument("--heartbeat-timeout", type=float, default=30.0, metavar="S", help="wait this long for a heartbeat (%(default)s)")
     s.add_argument("--arm-timeout", type=float, default=120.0, metavar="S", help="keep retrying to arm this long (%(default)s)")
+    s.add_argument("--progress-timeout", type=float, metavar="S",
+                   help="safety stop after this long without progress along the route (default: derived from the "
+                        "speed, 8 s at 10 m/s)")
     s.add_argument("--max-time", type=float, metavar="S", help="safety stop after this long following the mission")
     p.add_argument("--log", type=Path, metavar="CSV", help="flight log (default out/fly/fly-<UTC time>.csv)")
     p.add_argument("--tlog", type=Path, metavar="TLOG", help="MAVLink telemetry log (default: next to --log, .tlog)")
@@ -111,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
                            log_path=log, tlog_path=tlog, heartbeat_timeout_s=args.heartbeat_timeout,
                            arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
-                           max_time_s=args.max_time, speedup=args.speedup, source_system=args.source_system)
+                           max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup,
+                           source_system=args.source_system)
         result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "

@@ -22,6 +22,8 @@ class FlyConfig:
         ``max_v_hor_mps`` is capped at ``speed_margin`` x the vehicle's lean-limited top speed.
     limits: hard limits on every command (``max_horizontal_mps`` is also capped as above).
     altitude_source: "relative" (DEM at home + autopilot relative altitude) or "amsl".
+    progress_timeout_s: safety stop after this long without progress along the route (None: derived
+        from the commanded speed, :func:`terrafollow.link.watchdog.progress_bound_s`).
     """
 
     connect: str
@@ -45,6 +47,7 @@ class FlyConfig:
     stop_hold_s: float = 3.0
     speed_margin: float = 0.9
     max_time_s: float | None = None
+    progress_timeout_s: float | None = None
     speedup: float = 1.0
     source_system: int = 255
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -60,6 +63,8 @@ class FlyConfig:
             raise ConfigurationError(f"speed margin must be in (0, 1], got {self.speed_margin!r}")
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
             raise ConfigurationError(f"speedup must be > 0, got {self.speedup!r}")
+        if self.progress_timeout_s is not None and not self.progress_timeout_s > 0:
+            raise ConfigurationError(f"progress timeout must be > 0 s, got {self.progress_timeout_s!r}")
         unknown = sorted(set(self.set_params) - set(ARDUCOPTER_DEFAULTS))
         if unknown:
             raise ConfigurationError(f"--set-params: {unknown} not among the parameters terrafollow handles "

@@ -34,6 +34,7 @@ from terrafollow.link.session import Printer, Session, mode_name
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
+from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
@@ -185,9 +186,13 @@ class _Flight:
         ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
                                           self.terrain.local_ground(self.frame), n=1)
         sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
+        watchdog = ProgressWatchdog(ctrl.route, self._progress_bound_s())
+        sup.checks += [watchdog.ground_contact, watchdog.on_ground]
+        sup.command_checks.append(watchdog.no_progress)
         t0 = stream.start()
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
-                 f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground")
+                 f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground; "
+                 f"safety stop after {watchdog.bound_s:.0f} s without progress")
         while True:
             w_start = stream.wait_tick()
             s.pump()
@@ -225,6 +230,12 @@ class _Flight:
                 self._write(row, w_start)
                 return
             self._write(row, w_start)
+
+    def _progress_bound_s(self) -> float:
+        cfg = self.config
+        if cfg.progress_timeout_s is not None:
+            return cfg.progress_timeout_s
+        return progress_bound_s(self.speed_mps, self.vehicle.wpnav_accel_mps2, cfg.telemetry_hold_s)
 
     def _safety_stop(self, stop: SafetyStop) -> NoReturn:
         """Zero horizontal velocity; climb to a safe height if below it (never descend); hold; exit 13."""

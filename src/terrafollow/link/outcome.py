@@ -19,7 +19,8 @@ EXIT_CODES: dict[int, str] = {
     EXIT_PREFLIGHT_REFUSED: "refused before flight: unsafe mission (see --force) or vehicle not ready / not in GUIDED",
     EXIT_PILOT_TAKEOVER: "pilot takeover: the mode left GUIDED (or the vehicle disarmed); commands stopped",
     EXIT_LINK_LOST: "link lost: no fresh telemetry; commands stopped, the autopilot's failsafe is in charge",
-    EXIT_SAFETY_STOP: "safety stop: GNSS jump, DEM coverage/void, or low battery; vehicle held (or landing)",
+    EXIT_SAFETY_STOP: ("safety stop: GNSS jump, DEM coverage/void, low battery, no progress along the route, "
+                       "vehicle on the ground or ground contact; vehicle held (or landing)"),
     EXIT_AUTOPILOT_REFUSED: "autopilot unreachable or refused: no heartbeat, arming/take-off/mode refused",
 }
 

@@ -54,6 +54,8 @@ class Telemetry:
     params: dict[str, float] = field(default_factory=dict)
     acks: dict[int, int] = field(default_factory=dict)
     texts: list[str] = field(default_factory=list)
+    landed_state: int | None = None
+    landed_state_t: float = -math.inf
     battery_warning: str = ""
 
 
@@ -116,6 +118,8 @@ class Session:
             tel.battery_pct = int(msg.battery_remaining)
             tel.voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 0xFFFF else math.nan
             tel.current_a = msg.current_battery * 1e-2 if msg.current_battery >= 0 else math.nan
+        elif kind == "EXTENDED_SYS_STATE":
+            tel.landed_state, tel.landed_state_t = int(msg.landed_state), now
         elif kind == "HOME_POSITION":
             tel.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         elif kind == "PARAM_VALUE":
@@ -185,11 +189,13 @@ class Session:
         raise LinkError(f"no autopilot heartbeat on {cfg.connect} within {cfg.heartbeat_timeout_s:g} s{hint}")
 
     def request_telemetry(self) -> None:
-        """GLOBAL_POSITION_INT at ``telemetry_rate_hz`` and SYS_STATUS at 2 Hz; wait for positions."""
+        """GLOBAL_POSITION_INT at ``telemetry_rate_hz``, SYS_STATUS and EXTENDED_SYS_STATE (landed
+        state) at 2 Hz; wait for positions."""
         cfg = self.config
         rate_us = 1e6 / cfg.telemetry_rate_hz
         for msg_id, interval in ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, rate_us),
-                                 (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 5e5)):
+                                 (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 5e5),
+                                 (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5e5)):
             result = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval, timeout_s=1.0, retries=5)
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 self.out(f"warning: SET_MESSAGE_INTERVAL {msg_id} answered {result_name(result, 'nothing')}")

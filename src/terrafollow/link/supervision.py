@@ -11,7 +11,9 @@ In order of precedence each period (:meth:`Supervisor.check_link`, then the chec
   can fly between two samples, ground under the vehicle the DEM does not cover (or a void), DEM
   gap within stopping distance ahead, low battery (then LAND);
 - ``Supervisor.command_checks`` (``check(sample, command) -> SafetyStop | None``): the controller's
-  look-ahead point over ground the DEM does not cover.
+  look-ahead point over ground the DEM does not cover;
+- ``fly`` adds the progress watchdog's checks (:mod:`~terrafollow.link.watchdog`): no progress
+  along the route, landed state ON_GROUND, a crash / ground-contact STATUSTEXT.
 
 A :class:`SafetyStop` is carried out by ``fly`` (hold, climb to a safe height, exit 13). A new check
 is one more callable appended to ``checks`` or ``command_checks``.

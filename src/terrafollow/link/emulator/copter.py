@@ -126,6 +126,11 @@ class EmulatedCopter:
         self._off_dem = False
         return self._last_ground_m
 
+    def place_on_ground(self, east_m: float, north_m: float) -> None:
+        """Put the vehicle at rest on the ground at a local point (touchdown, or a fault pinning it)."""
+        self._make_vehicle(np.array([east_m, north_m, self.ground_m(east_m, north_m)]))
+        self.landed = True
+
     def event(self, text: str) -> None:
         self.events.append((self.t_s, text))
 
@@ -173,8 +178,7 @@ class EmulatedCopter:
         if pos[2] < ground - 1e-6 or (pos[2] <= ground and v_up < 0.0):
             if not self.landed:
                 self.event(f"touchdown, v_up {v_up:+.2f} m/s")
-            self._make_vehicle(np.array([pos[0], pos[1], ground]))  # at rest on the ground
-            self.landed = True
+            self.place_on_ground(pos[0], pos[1])
         elif pos[2] > ground + 0.3:
             self.landed = False
         if self.armed and self.landed and (self.mode == "LAND" or (self.mode == "RTL" and self._rtl_phase == "land")):

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 from typing import TYPE_CHECKING
 
 from terrafollow.errors import ConfigurationError
@@ -30,6 +32,11 @@ class Faults:
     pilot_mode_at_s / pilot_mode: the pilot switches to this mode (RC mode switch).
     gnss_jump_at_s / gnss_jump_m: the reported position jumps this far east and stays offset.
     low_battery_at_s: the battery reads 10 % and the autopilot warns "Battery 1 is low".
+    stuck_at_s: the vehicle stops obeying setpoints and hovers where it is (snagged, a motor
+        saturated against wind): it stays airborne and armed in GUIDED but makes no progress.
+    ground_at_s: the vehicle is on the ground from then on and cannot leave it (as ArduCopter SITL
+        when it hits its simulated ground): landed, EXTENDED_SYS_STATE ON_GROUND, still armed in
+        GUIDED; with ``ground_text`` the autopilot also sends SITL's STATUSTEXT "SIM Hit ground at V m/s".
     """
 
     loss_fraction: float = 0.0
@@ -43,6 +50,9 @@ class Faults:
     gnss_jump_at_s: float | None = None
     gnss_jump_m: float = 60.0
     low_battery_at_s: float | None = None
+    stuck_at_s: float | None = None
+    ground_at_s: float | None = None
+    ground_text: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -66,7 +76,7 @@ class FaultInjector:
         self.faults = faults
         self.copter = copter
         self.wire = wire
-        self._pilot_done = self.jump_active = False
+        self._pilot_done = self.jump_active = self.stuck = self.grounded = False
 
     def tick(self) -> None:
         f, c = self.faults, self.copter
@@ -84,6 +94,25 @@ class FaultInjector:
             c.event("battery low")
             self.wire.statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                  f"Battery 1 is low {c.battery_voltage():.2f}V used {c.used_mah():.0f} mAh")
+        if f.stuck_at_s is not None and t >= f.stuck_at_s:
+            if not self.stuck:
+                self.stuck = True
+                c.event("stuck: ignoring setpoints, hovering in place")
+            c.command_velocity(np.zeros(3))
+        if f.ground_at_s is not None and t >= f.ground_at_s and c.armed:
+            self._pin_to_ground()
+
+    def _pin_to_ground(self) -> None:
+        """Put the vehicle at rest on the ground under it, every physics step."""
+        c = self.copter
+        pos = c.position_m
+        if not self.grounded:
+            self.grounded = True
+            v = float(np.linalg.norm(c.veh.velocity_mps[0]))
+            c.event(f"hit the ground at {v:.1f} m/s; pinned there")
+            if self.faults.ground_text:
+                self.wire.statustext(mavlink.MAV_SEVERITY_WARNING, f"SIM Hit ground at {v:.6f} m/s")
+        c.place_on_ground(pos[0], pos[1])
 
     def telemetry_frozen(self) -> bool:
         """GLOBAL_POSITION_INT repeats itself now."""

@@ -1,7 +1,7 @@
 """Telemetry the emulator streams, as ArduCopter encodes it, and the commands that set the streams.
 
 HEARTBEAT, SYS_STATUS (battery), GLOBAL_POSITION_INT (the model's sensed state), HOME_POSITION,
-LOCAL_POSITION_NED and ATTITUDE at the intervals MAV_CMD_SET_MESSAGE_INTERVAL asks for, or once
+LOCAL_POSITION_NED, ATTITUDE and EXTENDED_SYS_STATE (landed state, as ArduCopter's land detector) at the intervals MAV_CMD_SET_MESSAGE_INTERVAL asks for, or once
 on MAV_CMD_REQUEST_MESSAGE / MAV_CMD_GET_HOME_POSITION.
 """
 
@@ -25,7 +25,8 @@ _DEFAULT_INTERVALS_S = {
 }
 _STREAMABLE = {mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-               mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_ATTITUDE}
+               mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+               mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE}
 
 
 class TelemetryStreams:
@@ -111,6 +112,16 @@ class TelemetryStreams:
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mav.local_position_ned_encode(self._boot_ms(), pos[1], pos[0], -(pos[2] - c.home_enu[2]),
                                                  vel[1], vel[0], -vel[2])
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            if not c.armed or c.landed:
+                landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+            elif c.takeoff_alt_m is not None:
+                landed = mavlink.MAV_LANDED_STATE_TAKEOFF
+            elif c.mode == "LAND":
+                landed = mavlink.MAV_LANDED_STATE_LANDING
+            else:
+                landed = mavlink.MAV_LANDED_STATE_IN_AIR
+            return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             return mav.attitude_encode(self._boot_ms(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         return None

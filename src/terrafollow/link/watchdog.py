@@ -1,0 +1,111 @@
+"""Progress watchdog: notice a vehicle that has stopped flying the mission while ``fly`` still commands it.
+
+Against ArduCopter SITL a vehicle that touched the simulated ground ("SIM Hit ground") was
+commanded for 15 minutes by a ``fly`` that saw nothing wrong (issue 13). Three signs, each a
+safety stop with its own reason:
+
+- **no progress**: the distance flown along the route (:func:`along_route_m`) has not grown by
+  ``PROGRESS_STEP_M`` for longer than :func:`progress_bound_s` (derived from the commanded speed, or
+  ``FlyConfig.progress_timeout_s``). While the controller stops horizontally to climb or descend
+  (its vertical stop rule), a change of altitude by ``PROGRESS_STEP_ALT_M`` is progress too;
+- **on the ground**: EXTENDED_SYS_STATE reports MAV_LANDED_STATE_ON_GROUND (ArduCopter's land
+  detector) after following began; then LAND, which disarms a vehicle on the ground;
+- **ground contact**: a STATUSTEXT announcing a crash or ground contact (SITL's "SIM Hit ground",
+  ArduCopter's "Crash: Disarming", "Potential Thrust Loss") after following began; then LAND.
+
+The watchdog knows nothing of GUIDED: :meth:`ProgressWatchdog.update` takes the along-route
+distance, so AUTO can feed it from the mission item it flies.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from terrafollow.control import Command, Route
+from terrafollow.link.mav import mavlink
+from terrafollow.link.supervision import Sample, SafetyStop
+
+PROGRESS_STEP_M = 10.0
+"""Advance along the route that counts as progress, m (well above GNSS noise, ~1 m)."""
+PROGRESS_STEP_ALT_M = 2.0
+"""Altitude change that counts as progress while the controller stops horizontally, m."""
+STALL_FACTOR = 3.0
+"""How many times slower than commanded the vehicle may cover ``PROGRESS_STEP_M`` (corners, wind)."""
+
+GROUND_CONTACT_TEXT = re.compile(r"hit ground|crash|thrust loss|parachute", re.IGNORECASE)
+
+
+def progress_bound_s(speed_mps: float, accel_mps2: float, telemetry_hold_s: float) -> float:
+    """How long ``fly`` waits for progress, s: the time to cover ``PROGRESS_STEP_M`` at a third of the
+    commanded speed, plus accelerating to it from a standstill (``speed / WPNAV_ACCEL``) and one
+    telemetry hold (after which the vehicle starts again from rest). 8 s at 10 m/s and 2.5 m/s/s."""
+    return STALL_FACTOR * PROGRESS_STEP_M / speed_mps + speed_mps / accel_mps2 + telemetry_hold_s
+
+
+def along_route_m(route: Route, target: int, east_m: float, north_m: float) -> float:
+    """Distance flown along ``route``, m: toward waypoint 0, minus the distance to it; on leg
+    ``target - 1``, the legs before it plus the projection on it (clipped to the leg)."""
+    wp = route.waypoints_m
+    if target <= 0:
+        return -math.hypot(east_m - wp[0, 0], north_m - wp[0, 1])
+    leg = min(int(target), len(route.leg_length_m)) - 1
+    rel = np.array([east_m, north_m]) - wp[leg]
+    on_leg = float(np.clip(rel @ route.leg_unit[leg], 0.0, route.leg_length_m[leg]))
+    return float(route.leg_length_m[:leg].sum()) + on_leg
+
+
+class ProgressWatchdog:
+    """The three checks above; ``no_progress`` is a ``Supervisor.command_checks`` entry, ``on_ground``
+    and ``ground_contact`` are ``Supervisor.checks`` entries. ``bound_s``: the no-progress bound, s."""
+
+    def __init__(self, route: Route, bound_s: float) -> None:
+        self.route = route
+        self.bound_s = float(bound_s)
+        self._start: float | None = None  # session clock (``Session.now``) when following began
+        self._texts_seen: int | None = None
+        self._best_m = -math.inf
+        self._alt_m = math.nan
+        self._since_s = 0.0
+
+    def update(self, t_s: float, along_m: float, alt_m: float, vertical_phase: bool) -> float:
+        """Take one tick; returns how long the vehicle has made no progress, s."""
+        if along_m >= self._best_m + PROGRESS_STEP_M or not math.isfinite(self._best_m):
+            self._best_m, self._alt_m, self._since_s = along_m, alt_m, t_s
+        elif vertical_phase and abs(alt_m - self._alt_m) >= PROGRESS_STEP_ALT_M:
+            self._alt_m, self._since_s = alt_m, t_s
+        return t_s - self._since_s
+
+    def no_progress(self, s: Sample, command: Command) -> SafetyStop | None:
+        along = along_route_m(self.route, int(command.waypoint_index[0]), s.east_m, s.north_m)
+        stalled_s = self.update(s.t_s, along, s.alt_m, bool(command.horizontal_stop[0]))
+        if stalled_s > self.bound_s:
+            return SafetyStop(f"no progress along the route for {stalled_s:.0f} s (bound {self.bound_s:.0f} s; "
+                              f"{max(along, 0.0):.0f} m of {self.route.length_m:.0f} m flown)", s.ground_m)
+        return None
+
+    def _started(self, s: Sample) -> float:
+        """Session-clock time following began (the first tick seen); what came before is ignored."""
+        if self._start is None:
+            self._start = s.tel.position_t + s.age_s
+            self._texts_seen = len(s.tel.texts)
+        return self._start
+
+    def on_ground(self, s: Sample) -> SafetyStop | None:
+        start = self._started(s)
+        tel = s.tel
+        if tel.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and tel.landed_state_t >= start:
+            return SafetyStop("the autopilot reports the vehicle on the ground (EXTENDED_SYS_STATE ON_GROUND) "
+                              "while following", None, land=True)
+        return None
+
+    def ground_contact(self, s: Sample) -> SafetyStop | None:
+        self._started(s)
+        texts = s.tel.texts
+        for text in texts[self._texts_seen:]:
+            if GROUND_CONTACT_TEXT.search(text):
+                return SafetyStop(f"ground contact reported by the autopilot: {text!r}", None, land=True)
+        self._texts_seen = len(texts)
+        return None
