@@ -35,6 +35,7 @@ from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
+from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
@@ -66,6 +67,7 @@ class _Flight:
         self.recorder = FlightRecorder(config.controller.period_s, config.altitude_source)
         self.vehicle: VehicleParams | None = None
         self.speed_mps: float | None = None
+        self.reach_mps = math.nan
         self.ground_home_m = math.nan
         self.limits = config.limits
         self.terrain_service = None
@@ -108,6 +110,7 @@ class _Flight:
         s.read_params(LIMIT_PARAMS)
         if cfg.set_params:
             s.set_params(cfg.set_params)
+        s.wait_position_estimate(cfg.arm_timeout_s)
         self._configure_from_vehicle()
         self._preflight()
         enter_flight(s, cfg, self.limits)
@@ -117,15 +120,16 @@ class _Flight:
     def _configure_from_vehicle(self) -> None:
         cfg, s = self.config, self.session
         self.vehicle = vehicle_params_from_autopilot({**ARDUCOPTER_DEFAULTS, **s.tel.params})
-        alt_amsl = s.tel.amsl_alt_m if math.isfinite(s.tel.amsl_alt_m) else 0.0
+        alt_amsl = s.tel.amsl_alt_m  # the EKF's altitude: wait_position_estimate saw it reported
         reachable = float(max_level_speed_mps(self.vehicle, alt_amsl))
+        self.reach_mps = reachable
         cap = cfg.speed_margin * reachable
         wanted = float(np.max(np.asarray(cfg.controller.max_v_hor_mps, float)))
         speed = min(wanted, cap, cfg.limits.max_horizontal_mps)
         if wanted > cap:
             self.out(f"mission asks {wanted:g} m/s but the vehicle reaches {reachable:.1f} m/s at ANGLE_MAX "
-                     f"{self.vehicle.angle_max_deg:g} deg: commanding {speed:.1f} m/s (beyond the lean limit "
-                     "ArduCopter ignores direction changes)")
+                     f"{self.vehicle.angle_max_deg:g} deg and {alt_amsl:.0f} m AMSL: commanding {speed:.1f} m/s "
+                     "(beyond the lean limit ArduCopter ignores direction changes)")
         self.speed_mps = speed
         ctrl = cfg.controller
         if ctrl.steering != "leg" or ctrl.cross_track_gain_per_s <= 0:
@@ -188,10 +192,14 @@ class _Flight:
         s, stream = self.session, self.stream
         ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
                                           self.terrain.local_ground(self.frame), n=1)
-        sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle)
+        sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
+        watchdog = ProgressWatchdog(ctrl.route, self._progress_bound_s())
+        sup.checks += [watchdog.ground_contact, watchdog.on_ground]
+        sup.command_checks.append(watchdog.no_progress)
         t0 = stream.start()
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
-                 f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground")
+                 f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground; "
+                 f"safety stop after {watchdog.bound_s:.0f} s without progress")
         while True:
             w_start = stream.wait_tick()
             s.pump()
@@ -229,6 +237,12 @@ class _Flight:
                 self._write(row, w_start)
                 return
             self._write(row, w_start)
+
+    def _progress_bound_s(self) -> float:
+        cfg = self.config
+        if cfg.progress_timeout_s is not None:
+            return cfg.progress_timeout_s
+        return progress_bound_s(self.speed_mps, self.vehicle.wpnav_accel_mps2, cfg.telemetry_hold_s)
 
     def _safety_stop(self, stop: SafetyStop) -> NoReturn:
         """Zero horizontal velocity; climb to a safe height if below it (never descend); hold; exit 13."""
