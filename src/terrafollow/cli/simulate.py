@@ -45,6 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.cli.common import open_dem
     from terrafollow.report import DemSpec, load_run, write_report
 
     if args.auto is not None:
@@ -95,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         runs = [load_run(out, label="with terrain following" if without is not None else None)]
         if without is not None:
             runs.append(load_run(out / "log_without.csv", label="without adjustment"))
-        print(f"report: {write_report(runs, out / 'report.html')}")
+        with open_dem(args) as dem_terrain:  # the DEM as the user named it (the built-in one has no file)
+            print(f"report: {write_report(runs, out / 'report.html', terrain=dem_terrain)}")
     print(f"log: {out / 'log.csv'}; metrics: {out / 'metrics.json'}")
     return 0 if result.completed and not touched else 1
