@@ -9,12 +9,18 @@ under the vehicle's limits, CasADi/IPOPT; docs/bound.md): the Pareto front of AG
 against flight time, as CSV and a figure.
 ``controllers``: the paper's controller (its gains, and auto-tuned ones), the preview controller
 and the bound side by side on every mission (docs/controller.md): table, CSV, figures.
+Both write ``report.html`` (unless ``--no-report``): for ``adjustment`` the two flights side by
+side, for ``look-ahead`` the flight at the best distance beside the one at ``--look-ahead``.
+``modes``: real-time following (each of ``--controllers``) against the mission pre-planned by
+``terrafollow plan`` at each of ``--tolerances`` and flown in AUTO (``terrafollow.analysis.modes``):
+AGL error, minimum AGL, flight time, energy, waypoints; ``--speed`` is the speed of every mode.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +37,7 @@ from terrafollow.analysis.metrics import ground_contacts
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
+from terrafollow.sim.simulator import simulate
 
 
 def _distances(text: str) -> np.ndarray:
@@ -55,10 +62,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         q = kinds.add_parser(name, help=helptext)
         add_flight_arguments(q)
         q.add_argument("--out", type=Path, default=Path(f"out/experiment-{name}"), help="output folder (%(default)s)")
+        q.add_argument("--no-report", action="store_true", help="skip the HTML report")
         if name == "look-ahead":
             q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
                            help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
         q.set_defaults(func=run)
+    from terrafollow.analysis.modes import CONTROLLERS
+
+    q = kinds.add_parser("modes", help="real-time following vs pre-planned AUTO missions at several tolerances")
+    add_flight_arguments(q)
+    q.set_defaults(speed=10.0)
+    q.add_argument("--out", type=Path, default=Path("out/experiment-modes"), help="output folder (%(default)s)")
+    q.add_argument("--tolerances", type=_distances, default=_distances("2,5,10"), metavar="SPEC",
+                   help="plan tolerances, m: a comma list or START:STOP:STEP (2,5,10)")
+    q.add_argument("--controllers", default="paper", metavar="NAMES",
+                   help=f"real-time controllers, comma-separated, of: {', '.join(CONTROLLERS)} (%(default)s)")
+    q.set_defaults(func=run_modes)
 
     q = kinds.add_parser("bound", help="Pareto front of AGL error vs flight time under the vehicle's limits")
     add_flight_arguments(q)
@@ -108,6 +127,14 @@ def run(args: argparse.Namespace) -> int:
             csv_path = write_rows_csv(rows, args.out / "look_ahead.csv")
             tail = (f"lowest error std: look-ahead {best.look_ahead_m:g} m ({best.error_std_m:.3f} m)"
                     if best else "no run completed")
+            if best is not None and not args.no_report:
+                looks = {best.look_ahead_m: "lowest error std", float(params.look_ahead_m): "--look-ahead"}
+                flights = []
+                for look, why in looks.items():
+                    p = replace(params, look_ahead_m=look)
+                    flights.append((f"look-ahead {look:g} m ({why})", p,
+                                    simulate(terrain, mission, p, vehicle, seed=args.seed, progress=progress)))
+                _report(args, terrain, setup, flights)
         else:
             exp = adjustment_experiment(terrain, mission, params, vehicle, seed=args.seed, progress=progress)
             table = adjustment_markdown(exp.rows)
@@ -115,6 +142,9 @@ def run(args: argparse.Namespace) -> int:
             contacts = ground_contacts(exp.without.log)
             fig = comparison_figure(exp.with_.log, exp.without.log, agl)
             fig.savefig(args.out / "comparison.png")
+            if not args.no_report:
+                _report(args, terrain, setup, [("with adjustment", params, exp.with_),
+                                               ("without adjustment", params, exp.without)])
             tail = (f"without adjustment the vehicle would hit the ground {len(contacts)} time(s), first at "
                     f"{contacts[0].distance_m:.0f} m along the route ({contacts[0].lat_deg:.6f}, {contacts[0].lon_deg:.6f})"
                     if contacts else "without adjustment the vehicle never goes below the ground")
@@ -194,4 +224,38 @@ def run_controllers(args: argparse.Namespace) -> int:
     (args.out / "controllers.csv").write_text("\n".join(rows) + "\n")
     print(f"written: {args.out / 'table.md'}, {args.out / 'controllers.csv'}"
           + ("" if args.no_figures else f", {len(done)} figures"))
+    return 0
+
+
+def _report(args: argparse.Namespace, terrain, setup, flights: list) -> None:
+    """Write report.html of ``flights``: (label, ControllerParams, SimulationResult) each."""
+    from terrafollow.report import simulated_run, write_report
+
+    runs = [simulated_run(label, result, terrain, setup.mission, params, setup.vehicle, crs=args.dem_crs,
+                          vertical_datum=args.vertical_datum) for label, params, result in flights]
+    print(f"report: {write_report(runs, args.out / 'report.html', terrain=terrain)}")
+
+
+def run_modes(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.modes import CONTROLLERS, modes_experiment, modes_markdown
+
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if unknown:
+        raise ConfigurationError(f"--controllers: unknown {unknown}; known: {', '.join(CONTROLLERS)}")
+    if np.any(args.tolerances <= 0):
+        raise ConfigurationError("--tolerances must be > 0 m")
+    terrain, setup = open_flight(args)
+    with terrain:
+        args.out.mkdir(parents=True, exist_ok=True)
+        mission, agl = setup.mission, setup.agl_m
+        print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m, {args.speed:g} m/s")
+        rows = modes_experiment(terrain, mission, agl, args.speed, setup.vehicle,
+                                controllers=[CONTROLLERS[n] for n in names], tolerances_m=args.tolerances,
+                                workdir=args.out, seed=args.seed)
+    table = modes_markdown(rows)
+    (args.out / "table.md").write_text(table + "\n")
+    csv_path = write_rows_csv(rows, args.out / "modes.csv")
+    print(table)
+    print(f"written: {csv_path}, {args.out / 'table.md'}, planned missions plan-<tolerance>m.plan")
     return 0
