@@ -75,6 +75,9 @@ def load_controller_values(path: Path | None, controller: str) -> dict:
     except json.JSONDecodeError as exc:
         raise ConfigurationError(f"{path}: line {exc.lineno}: not JSON: {exc.msg}") from None
     if isinstance(data, dict) and isinstance(data.get("best"), dict):
+        if data.get("controller", "paper") != controller:
+            raise ConfigurationError(f"{path}: parameters of the {data.get('controller', 'paper')} controller, "
+                                     f"not of the {controller} controller")
         data = data["best"]
     known = {f.name for f in fields(type(make_params(controller)))}
     if not isinstance(data, dict) or set(data) - known:

@@ -66,7 +66,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         _scale_args(s)
         s.set_defaults(func=run_mission_grid)
 
-    s = tsub.add_parser("auto", help="auto-tune Kp, Kd, look-ahead on training missions; judge on held-out ones")
+    s = tsub.add_parser("auto", help="auto-tune a controller on training missions; judge on held-out ones")
+    s.add_argument("--controller", choices=("paper", "preview"), default="paper",
+                   help="paper: Kp, Kd, look-ahead; preview: smoothing (preview length), floor margin, feedback gain, "
+                        "feed-forward lead (%(default)s)")
     src = s.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path,
                      help="shared data folder (dem/, missions/): train on generated routes over its DEMs and "
@@ -221,8 +224,8 @@ def run_mission_grid(args: argparse.Namespace) -> int:
 
 
 def run_auto(args: argparse.Namespace) -> int:
-    from terrafollow.tuning.autotune import PAPER_CONFIG, auto_tune, compare, comparison_table
-    from terrafollow.tuning.missions import MissionSetup, cases_from_args, random_routes, standard_split
+    from terrafollow.tuning.autotune import auto_tune, compare, comparison_table
+    from terrafollow.tuning.missions import TUNED, MissionSetup, cases_from_args, random_routes, standard_split
 
     if args.data is not None and not (args.data / "dem").is_dir():
         raise ConfigurationError(f"{args.data}: no dem/ folder (expected the shared data layout)")
@@ -242,15 +245,16 @@ def run_auto(args: argparse.Namespace) -> int:
     else:
         train, held = standard_split(args.data, per_dem=args.per_dem, seed=2022 + args.seed, leg_m=args.leg)
     vehicle = vehicle_profile(args.vehicle)
-    common = dict(vehicle=vehicle, seed=args.seed, replicates=args.replicates)
+    common = dict(vehicle=vehicle, seed=args.seed, replicates=args.replicates, controller=args.controller)
     train_setup = MissionSetup(cases=train, **common)
     held_setup = MissionSetup(cases=held, **common)
     tuned = auto_tune(train_setup, seed=args.seed, maxiter=args.maxiter, popsize=args.popsize, workers=args.workers,
                       scheduler=args.scheduler, checkpoint=args.checkpoint, progress=not args.no_progress)
-    print(f"auto-tuned on {len(train)} training missions: kp = {tuned.best['kp']:g}, kd = {tuned.best['kd']:g}, "
-          f"look-ahead = {tuned.best['look_ahead_m']:g} m (training score {tuned.train_score:.3f}, "
-          f"{tuned.evaluations} configurations, {tuned.generations} generations)")
-    configs = {"paper": PAPER_CONFIG, "auto-tuned": tuned.best}
+    print(f"auto-tuned the {args.controller} controller on {len(train)} training missions: "
+          + ", ".join(f"{k} = {v:g}" for k, v in tuned.best.items())
+          + f" (training score {tuned.train_score:.3f}, {tuned.evaluations} configurations, {tuned.generations} generations)")
+    configs = {"paper" if args.controller == "paper" else "preview defaults": TUNED[args.controller],
+               "auto-tuned": tuned.best}
     rows_train = compare(configs, train_setup, workers=args.workers, scheduler=args.scheduler,
                          progress=not args.no_progress)
     rows_held = compare(configs, held_setup, workers=args.workers, scheduler=args.scheduler,
@@ -262,7 +266,7 @@ def run_auto(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "autotune.md").write_text(text)
         (args.out / "autotune.json").write_text(json.dumps(
-            {"best": tuned.best, "train_score": tuned.train_score, "evaluations": tuned.evaluations,
+            {"controller": args.controller, "best": tuned.best, "train_score": tuned.train_score, "evaluations": tuned.evaluations,
              "generations": tuned.generations, "train": [c.name for c in train], "held_out": [c.name for c in held],
              "held_out_rows": rows_held, "train_rows": rows_train}, indent=1))
         print(f"wrote {args.out / 'autotune.md'} and {args.out / 'autotune.json'}")

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from terrafollow.control import ControllerParams
+from terrafollow.control import ControllerSpec
 from terrafollow.errors import ConfigurationError
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS
 from terrafollow.link.limits import CommandLimits
@@ -18,7 +18,7 @@ from terrafollow.link.mav import mavlink
 class FlyConfig:
     """How to fly. Times are vehicle seconds (wall seconds x ``speedup``; 1 with a real autopilot).
 
-    controller: the controller parameters (target AGL, gains, look-ahead, speed...). Its
+    controller: the controller's parameters (the paper's or the preview's; target AGL, speed...). Its
         ``max_v_hor_mps`` is capped at ``speed_margin`` x the vehicle's lean-limited top speed.
     limits: hard limits on every command (``max_horizontal_mps`` is also capped as above).
     altitude_source: "relative" (DEM at home + autopilot relative altitude) or "amsl".
@@ -29,7 +29,7 @@ class FlyConfig:
     """
 
     connect: str
-    controller: ControllerParams
+    controller: ControllerSpec
     limits: CommandLimits = CommandLimits()
     altitude_source: Literal["relative", "amsl"] = "relative"
     takeoff: bool = False

@@ -21,7 +21,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from terrafollow.control import Observation, Route, TerrainFollowingController
+from terrafollow.control import Observation, Route
 from terrafollow.errors import LinkError, TerrafollowError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
@@ -150,13 +150,23 @@ class _Flight:
 
         c, lim = self.controller_params, self.limits
         v_ver = float(np.max(np.asarray(c.max_v_ver_mps, float)))
+        if c.name == "preview":  # the preview plans its own speed: its check reports the plan (safety.preview_check)
+            from terrafollow.safety.preview_check import check_preview
+
+            verdict = check_preview(self.terrain, self.mission,
+                                    replace(c, max_v_ver_mps=min(v_ver, lim.max_climb_mps, lim.max_descent_mps)),
+                                    self.vehicle, ceiling_agl_m=lim.ceiling_agl_m, min_clearance_m=lim.min_clearance_m)
+            return self._verdict(verdict)
         limits = PreflightLimits(
             target_agl_m=float(np.max(np.asarray(c.target_agl_m, float))), speed_mps=float(self.speed_mps),
             look_ahead_m=float(np.min(np.asarray(c.look_ahead_m, float))), ceiling_agl_m=lim.ceiling_agl_m,
             max_climb_mps=min(v_ver, lim.max_climb_mps), max_descent_mps=min(v_ver, lim.max_descent_mps),
             kp=float(np.max(np.asarray(c.kp, float))), stop_fraction=c.stop_fraction, period_s=c.period_s,
             acceptance_radius_m=c.acceptance_radius_m, min_clearance_m=lim.min_clearance_m)
-        verdict = self.preflight(self.terrain, self.mission, limits, self.vehicle)
+        self._verdict(self.preflight(self.terrain, self.mission, limits, self.vehicle))
+
+    def _verdict(self, verdict) -> None:
+        """Print the pre-flight findings; refuse (exit code) on errors unless --force."""
         for finding in verdict.reasons:
             self.out(f"pre-flight: {finding.line()}")
         if verdict.ok:
@@ -190,8 +200,9 @@ class _Flight:
 
     def _control_loop(self) -> None:
         s, stream = self.session, self.stream
-        ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
-                                          self.terrain.local_ground(self.frame), n=1)
+        ctrl = self.controller_params.build(Route.from_mission(self.mission, self.frame),
+                                            self.terrain.local_ground(self.frame), 1, vehicle=self.vehicle,
+                                            cell_m=self.terrain.cell_size_m)
         sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
         watchdog = ProgressWatchdog(ctrl.route, self._progress_bound_s())
         sup.checks += [watchdog.ground_contact, watchdog.on_ground]

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError
-from terrafollow.tuning.missions import MissionSetup, sweep_missions
+from terrafollow.tuning.missions import TUNED, MissionSetup, sweep_missions
 from terrafollow.tuning.sweep import Config, Grid, Row, SweepResult, config_key
 
 PAPER_LOOK_AHEAD_M = 8.0
@@ -31,6 +31,15 @@ PAPER_CONFIG: Config = {"kp": PAPER_KP, "kd": PAPER_KD, "look_ahead_m": PAPER_LO
 
 DEFAULT_BOUNDS: Mapping[str, tuple[float, float]] = {"kp": (0.1, 3.0), "kd": (0.0, 3.0), "look_ahead_m": (0.0, 40.0)}
 RESOLUTION: Mapping[str, int] = {"kp": 2, "kd": 2, "look_ahead_m": 1}  # decimals kept
+
+PREVIEW_BOUNDS: Mapping[str, tuple[float, float]] = {"smoothing_m": (5.0, 80.0), "floor_fraction": (0.5, 0.95),
+                                                     "kp": (0.1, 2.5), "ff_lead_s": (0.0, 1.0)}
+"""The preview controller's search space: its preview length (the smoothing of the height plan), the
+floor margin (share of the wanted AGL), the feedback gain and the feed-forward lead."""
+PREVIEW_RESOLUTION: Mapping[str, int] = {"smoothing_m": 0, "floor_fraction": 2, "kp": 2, "ff_lead_s": 2}
+
+BOUNDS = {"paper": DEFAULT_BOUNDS, "preview": PREVIEW_BOUNDS}
+RESOLUTIONS = {"paper": RESOLUTION, "preview": PREVIEW_RESOLUTION}
 
 
 def mission_sweep(grid: Grid, setup: MissionSetup, *, workers: int | None = None, scheduler: str | None = None,
@@ -65,22 +74,25 @@ class AutoTuneResult:
     message: str
 
 
-def auto_tune(setup: MissionSetup, *, bounds: Mapping[str, tuple[float, float]] = DEFAULT_BOUNDS, seed: int = 0,
+def auto_tune(setup: MissionSetup, *, bounds: Mapping[str, tuple[float, float]] | None = None, seed: int = 0,
               maxiter: int = 10, popsize: int = 4, workers: int | None = None, scheduler: str | None = None,
               checkpoint: str | Path | None = None, progress: bool = True) -> AutoTuneResult:
     """Differential evolution over ``bounds`` minimising the mean mission score of ``setup``.
 
     ``popsize`` is SciPy's multiplier: the population is ``popsize * len(bounds)`` candidates, all of
     one generation evaluated in one sweep. Deterministic for a seed (SciPy's ``rng``), so a rerun
-    with the same checkpoint replays and skips every evaluation already made.
+    with the same checkpoint replays and skips every evaluation already made. ``bounds`` default to the
+    search space of ``setup.controller``.
     """
     from scipy.optimize import differential_evolution
 
+    bounds = BOUNDS[setup.controller] if bounds is None else bounds
+    resolution = RESOLUTIONS[setup.controller]
     names = tuple(bounds)
     for name in names:
         lo, hi = bounds[name]
-        if name not in RESOLUTION:
-            raise ConfigurationError(f"cannot tune {name!r}: choose among {sorted(RESOLUTION)}")
+        if name not in resolution:
+            raise ConfigurationError(f"cannot tune {name!r}: choose among {sorted(resolution)}")
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
             raise ConfigurationError(f"bounds of {name} must satisfy 0 <= low < high, got {lo}, {hi}")
     seen: dict[tuple[float, ...], float] = {}
@@ -88,7 +100,7 @@ def auto_tune(setup: MissionSetup, *, bounds: Mapping[str, tuple[float, float]] 
                dynamic_ncols=True)
 
     def to_config(x: Sequence[float]) -> Config:
-        return {n: round(float(v), RESOLUTION[n]) for n, v in zip(names, x)}
+        return {n: round(float(v), resolution[n]) for n, v in zip(names, x)}
 
     def objective(xs: np.ndarray) -> np.ndarray:
         configs = [to_config(x) for x in np.atleast_2d(xs.T)]
@@ -119,9 +131,10 @@ def compare(configs: Mapping[str, Config], setup: MissionSetup, *, workers: int 
             scheduler: str | None = None, progress: bool = True) -> dict[str, Row]:
     """Each named configuration flown on the same runs (one batch per case, same sensor seed)."""
     names = list(configs)
-    full = [{**PAPER_CONFIG, **configs[n]} for n in names]
+    defaults = TUNED[setup.controller]
+    full = [{**defaults, **configs[n]} for n in names]
     _, rows = sweep_missions(full, setup, workers=workers, scheduler=scheduler, progress=progress, desc="comparison")
-    by_key = {config_key({k: r[k] for k in PAPER_CONFIG}): r for r in rows}
+    by_key = {config_key({k: r[k] for k in defaults}): r for r in rows}
     return {n: by_key[config_key(c)] for n, c in zip(names, full)}
 
 
@@ -145,9 +158,10 @@ def comparison_table(rows: Mapping[str, Row], setup: MissionSetup) -> str:
         cells += [f"**{r['agl_rms_m']:.2f}**", f"{std:.2f}", f"{r['flight_time_s']:.1f}"]
     lines.append("| **mean** | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("| configuration | kp | kd | look-ahead (m) | mean score |")
-    lines.append("|---|---:|---:|---:|---:|")
+    tuned = list(TUNED[setup.controller])
+    lines.append("| configuration | " + " | ".join(tuned) + " | mean score |")
+    lines.append("|---|" + "---:|" * (len(tuned) + 1))
     for n in names:
         r = rows[n]
-        lines.append(f"| {n} | {r['kp']:g} | {r['kd']:g} | {r['look_ahead_m']:g} | {r['score']:.3f} |")
+        lines.append(f"| {n} | " + " | ".join(f"{r[k]:g}" for k in tuned) + f" | {r['score']:.3f} |")
     return "\n".join(lines)

@@ -34,7 +34,6 @@ from pathlib import Path
 
 import numpy as np
 
-from terrafollow.control import ControllerParams
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.geodesy import LocalFrame, distance_m
@@ -186,8 +185,11 @@ class MissionSetup:
     score: MissionScore = field(default_factory=MissionScore)
     seed: int = 0
     replicates: int = 4
+    controller: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.controller not in TUNED:
+            raise ConfigurationError(f"cannot tune controller {self.controller!r}: choose among {sorted(TUNED)}")
         if not self.cases:
             raise ConfigurationError("a mission set needs at least one mission")
         names = [c.name for c in self.cases]
@@ -195,6 +197,22 @@ class MissionSetup:
             raise ConfigurationError(f"mission case names must be distinct, got {names}")
         if self.replicates < 1:
             raise ConfigurationError(f"replicates must be >= 1, got {self.replicates}")
+
+
+TUNED: dict[str, dict[str, float]] = {
+    "paper": {"kp": PAPER_KP, "kd": PAPER_KD, "look_ahead_m": 8.0},
+    "preview": {"smoothing_m": 20.0, "floor_fraction": 0.8, "kp": 0.8, "ff_lead_s": 0.4},
+}
+"""Each tunable controller's tuned parameters and their defaults (the paper's gains; the preview's defaults)."""
+
+
+def batch_params(controller: str, chunk: Sequence[Config], reps: int, target_agl_m: float, max_v_hor_mps: float):
+    """One controller parameter set for ``len(chunk) * reps`` vehicles: each configuration ``reps`` times."""
+    from terrafollow.control import controller_params
+
+    values = {name: np.repeat(np.array([c.get(name, default) for c in chunk], float), reps)
+              for name, default in TUNED[controller].items()}
+    return controller_params(controller, target_agl_m=target_agl_m, max_v_hor_mps=max_v_hor_mps, **values)
 
 
 CASE_KEY = "case"
@@ -206,8 +224,8 @@ CASE_METRICS = ("agl_rms_m", "agl_std_m", "flight_time_s", "min_agl_m", "score")
 def evaluate_case_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
     """Sweep evaluator: the chunk's configurations fly one case (``chunk[0]["case"]``) in one batched simulation.
 
-    Configurations carry ``kp``, ``kd`` and ``look_ahead_m`` (missing ones take the paper's values) and
-    the case index. Rows: ``agl_rms_m``, ``agl_std_m``, ``flight_time_s``, ``min_agl_m``, ``score``.
+    Configurations carry the parameters of ``setup.controller`` named in :data:`TUNED` (missing ones
+    take their defaults) and the case index. Rows: ``agl_rms_m``, ``agl_std_m``, ``flight_time_s``, ``min_agl_m``, ``score``.
     """
 
     index = {int(c[CASE_KEY]) for c in chunk}
@@ -217,13 +235,9 @@ def evaluate_case_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
     n = len(chunk)
     reps = setup.replicates
     vehicle = setup.vehicle if setup.vehicle is not None else VehicleParams()
-    kp = np.array([c.get("kp", PAPER_KP) for c in chunk], float)
-    kd = np.array([c.get("kd", PAPER_KD) for c in chunk], float)
-    la = np.array([c.get("look_ahead_m", 8.0) for c in chunk], float)
     mission = _load(case)
     terrain = open_terrain(case.dem)
-    params = ControllerParams(target_agl_m=case.target_agl_m, kp=np.repeat(kp, reps), kd=np.repeat(kd, reps),
-                              look_ahead_m=np.repeat(la, reps), max_v_hor_mps=setup.score.max_v_hor_mps)
+    params = batch_params(setup.controller, chunk, reps, case.target_agl_m, setup.score.max_v_hor_mps)
     try:
         full = simulate_batch(terrain, mission, params, vehicle, n=n * reps, seed=setup.seed, record=False).summary
     except SimulationError as exc:
