@@ -84,7 +84,9 @@ class PreviewParams:
     envelope_margin_m : the plan also stays this far above the clearance envelope, m.
     lateral_margin_m : the envelope also covers this far either side of the route (position error), m.
     accel_hor_mps2, decel_hor_mps2 : horizontal acceleration and braking the speed plan uses, m/s^2.
-    speed_fraction : share of the lean-limited speed planned (below 1 leaves lean for steering).
+    speed_fraction : share of the lean-limited speed commanded where the terrain allows full speed; a
+        little above 1 asks the autopilot for its full lean, so it reaches that speed as soon as the
+        paper's 15 m/s command does (ArduCopter caps it at the lean limit).
     step_m : route profile sample spacing, m.
     kp (N,) : feedback gain on the height error, (m/s)/m.
     ff_lead_s (N,) : the feed-forward takes the plan's slope this far ahead (vehicle response lag), s.
@@ -106,9 +108,9 @@ class PreviewParams:
     dem_cell_m: float | None = None
     envelope_margin_m: float = 0.0
     lateral_margin_m: float = 3.0
-    accel_hor_mps2: float = 2.0
-    decel_hor_mps2: float = 1.0
-    speed_fraction: float = 1.0
+    accel_hor_mps2: float = 2.5
+    decel_hor_mps2: float = 1.5
+    speed_fraction: float = 1.05
     step_m: float = 5.0
     kp: ArrayLike = 0.8
     ff_lead_s: ArrayLike = 0.4
@@ -140,8 +142,8 @@ class PreviewParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"preview controller {name} must be > 0, got {value!r}")
-        if self.speed_fraction > 1:
-            raise ConfigurationError(f"preview controller speed_fraction must be <= 1, got {self.speed_fraction!r}")
+        if self.speed_fraction > 1.2:
+            raise ConfigurationError(f"preview controller speed_fraction must be <= 1.2, got {self.speed_fraction!r}")
         if self.dem_cell_m is not None and not (math.isfinite(self.dem_cell_m) and self.dem_cell_m >= 0):
             raise ConfigurationError(f"preview controller dem_cell_m must be >= 0, got {self.dem_cell_m!r}")
         if self.steering not in ("waypoint", "leg"):
