@@ -1,0 +1,85 @@
+"""The optimal-control bound (CasADi/IPOPT) on cases with a known answer, and against a controller on real data."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from conftest import shared_file
+from terrafollow.analysis.bound import BoundProblem, pareto_front, solve_bound
+from terrafollow.cli.main import main
+from terrafollow.control import Route
+
+AGL_M = 40.0
+ROUTE = Route(np.array([[0.0, 0.0], [1500.0, 0.0]]))
+
+
+def ground_of(slope: float):
+    """Flat to 400 m east, then ``slope`` up to 1200 m, flat after."""
+    def ground(east_m, north_m):
+        e = np.asarray(east_m, float)
+        return slope * np.clip(e - 400.0, 0.0, 800.0), np.ones(e.shape, bool)
+    return ground
+
+
+def test_flat_ground_is_flown_at_full_speed_without_error():
+    problem = BoundProblem.from_route(ROUTE, ground_of(0.0), AGL_M, step_m=10.0)
+    best = solve_bound(problem, problem.min_time_s() * 1.0001)
+    assert best.rms_m < 1e-3 and best.max_abs_m < 1e-2
+    assert best.flight_time_s == pytest.approx(problem.min_time_s(), rel=1e-3)
+    cruise = best.distance_m > 300
+    np.testing.assert_allclose(best.speed_mps[cruise], problem.speed_cap_mps[cruise], rtol=1e-3)
+
+
+def test_a_ramp_steeper_than_the_climb_limit_allows_is_climbed_at_v_up_over_slope():
+    """80 % ramp, 5 m/s climb limit, ~10 m/s lean-limited speed: without error the vehicle can cross it at
+    no more than 5 / 0.8 = 6.25 m/s on average; faster flights must trade AGL error for time."""
+    sigma = 0.8
+    problem = BoundProblem.from_route(ROUTE, ground_of(sigma), AGL_M, step_m=10.0)
+    exact = solve_bound(problem, max_error_m=0.25)
+    on_ramp = (exact.distance_m >= 550) & (exact.distance_m <= 1050)
+    k0, k1 = np.flatnonzero(on_ramp)[[0, -1]]
+    mean_speed = (exact.distance_m[k1] - exact.distance_m[k0]) / (exact.time_s[k1] - exact.time_s[k0])
+    assert mean_speed == pytest.approx(problem.limits.v_up_mps / sigma, rel=0.03)
+    assert np.max(exact.climb_mps) <= problem.limits.v_up_mps + 1e-6
+    fastest = solve_bound(problem, problem.min_time_s() * 1.0001)
+    assert fastest.flight_time_s < exact.flight_time_s - 10.0
+    assert fastest.rms_m > 10.0  # at the lean-limited speed the ramp outruns the climb limit
+
+
+def test_pareto_front_trades_error_for_time():
+    problem = BoundProblem.from_route(ROUTE, ground_of(0.8), AGL_M, step_m=10.0)
+    front = pareto_front(problem, 4)
+    times = [f.flight_time_s for f in front]
+    rms = [f.rms_m for f in front]
+    assert times == sorted(times)
+    assert all(a >= b - 1e-3 for a, b in zip(rms, rms[1:]))
+    assert front[-1].max_abs_m <= 0.25 + 1e-3
+
+
+@pytest.mark.shared_data
+def test_no_controller_beats_the_bound_at_its_flight_time():
+    from terrafollow.analysis.comparison import compare_controllers
+    from terrafollow.control import ControllerParams
+    from terrafollow.control.preview import PreviewParams
+    from terrafollow.mission import load_mission
+    from terrafollow.terrain import Terrain
+
+    with Terrain.open(shared_file("dem", "N39W001.hgt")) as terrain:
+        mission = load_mission(shared_file("missions", "calicanto_rural.kml"))
+        c = compare_controllers(terrain, mission, {"paper": ControllerParams(), "preview": PreviewParams()},
+                                bound_at="preview", bound_step_m=10.0)
+    bound, preview = c.flight("bound"), c.flight("preview")
+    assert bound.figures["flight_time_s"] <= preview.figures["flight_time_s"] * 1.001
+    assert bound.figures["agl_error_rms_m"] <= preview.figures["agl_error_rms_m"]
+
+
+def test_cli_writes_the_front(tmp_path):
+    out = tmp_path / "bound"
+    assert main(["experiment", "bound", "--points", "3", "--step-m", "10", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "front.csv").open()))
+    assert len(rows) == 3 and (out / "front.png").stat().st_size > 0
+    times = [float(r["flight_time_s"]) for r in rows]
+    assert times == sorted(times)

@@ -1,0 +1,176 @@
+"""The preview controller: its plan, its safe degradation, batching, and the figures issue 9 asks on real data.
+
+Figures on real data compare it with the paper's controller (paper's gains, the CLI defaults: 8 m
+look-ahead, 15 m/s) on every held-out tuning route (the shared missions and Jacksboro routes),
+simulated with the default vehicle model; targets from issue 9: AGL error std <= 0.5x the paper's,
+p99 |error| <= 5 m, minimum AGL >= 75 % of the wanted height, flight time no longer than the paper's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import SHARED_DATA, shared_file
+from terrafollow.analysis.metrics import flight_metrics
+from terrafollow.cli.main import main
+from terrafollow.control import Controller, ControllerParams, Observation, Route, controller_params
+from terrafollow.control.preview import PreviewParams
+from terrafollow.errors import ConfigurationError
+from terrafollow.sim.simulator import simulate
+from terrafollow.vehicle import Multicopter, VehicleParams
+
+AGL_M = 40.0
+
+
+def ramp_ground(slope: float, start_m: float, end_m: float, void_from_m: float = np.inf):
+    """Ground function: flat 100 m, rising ``slope`` between ``start_m`` and ``end_m`` east; no data from ``void_from_m``."""
+    def ground(east_m, north_m):
+        e = np.asarray(east_m, float)
+        h = 100.0 + slope * np.clip(e - start_m, 0.0, end_m - start_m)
+        valid = e < void_from_m
+        return np.where(valid, h, np.nan), valid
+    return ground
+
+
+def test_both_controllers_are_built_the_same_way():
+    route = Route(np.array([[0.0, 0.0], [500.0, 0.0]]))
+    ground = ramp_ground(0.0, 0.0, 1.0)
+    for name in ("paper", "preview"):
+        params = controller_params(name, target_agl_m=AGL_M)
+        ctrl = params.build(route, ground, 2)
+        assert isinstance(ctrl, Controller) and params.name == name
+        cmd = ctrl.step(Observation(np.zeros(2), np.zeros(2), np.full(2, 140.0)))
+        assert cmd.v_up_mps.shape == (2,)
+        assert params.hold_altitude().build(route, ground, 1).step(
+            Observation(np.zeros(1), np.zeros(1), np.full(1, 140.0))).v_up_mps[0] == 0.0
+    with pytest.raises(ConfigurationError, match="unknown controller"):
+        controller_params("pid")
+
+
+def test_plan_keeps_the_climb_within_its_limit_by_slowing_on_a_steep_ramp():
+    """60 % ramp: at the lean-limited ~10 m/s it would need 6 m/s of climb; the plan slows to
+    climb_fraction * max_v_ver / slope = 4 / 0.6 = 6.7 m/s on it and never plans below its floor."""
+    params = PreviewParams(target_agl_m=AGL_M)
+    route = Route(np.array([[0.0, 0.0], [1500.0, 0.0]]))
+    plan = params.build(route, ramp_ground(0.6, 400.0, 900.0), 1).plan()
+    v_climb = float(params.climb_fraction) * float(params.max_v_ver_mps)
+    assert np.max(plan.climb_mps) <= v_climb * 1.001
+    mid = (plan.distance_m > 500) & (plan.distance_m < 800)
+    np.testing.assert_allclose(plan.speed_mps[mid], v_climb / 0.6, rtol=0.03)
+    assert np.min(plan.height_m - plan.ground_m) >= float(params.floor_fraction) * AGL_M - 1e-6
+    assert np.min(plan.clearance_m) >= -1e-6
+    flat = plan.distance_m < 300
+    assert np.max(plan.speed_mps[flat]) > 9.5  # full speed away from the ramp
+    assert np.isfinite(plan.flight_time_s) and plan.speed_mps[-1] == 0.0
+
+
+def fly_loop(params: PreviewParams, ground, route: Route, duration_s: float, start_alt_m: float):
+    """Close the loop with the vehicle model on true state (no simulator): positions (T, 3)."""
+    ctrl = params.build(route, ground, 1)
+    veh = Multicopter(VehicleParams(), np.array([[0.0, 0.0, start_alt_m]]))
+    track = []
+    for _ in range(int(duration_s / params.period_s)):
+        p = veh.position_m
+        cmd = ctrl.step(Observation(p[:, 0], p[:, 1], p[:, 2]))
+        veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]))
+        veh.advance(params.period_s)
+        track.append(veh.position_m[0].copy())
+    return np.array(track)
+
+
+def test_missing_terrain_ahead_stops_the_vehicle_before_it_without_descending():
+    """The DEM ends 700 m east while the ground falls 30 m just before: the plan brakes to a stop short
+    of the void, and the vehicle never goes below the floor of the last valid ground."""
+    params = PreviewParams(target_agl_m=AGL_M)
+    route = Route(np.array([[0.0, 0.0], [1500.0, 0.0]]))
+    ground = ramp_ground(-0.3, 550.0, 650.0, void_from_m=700.0)
+    track = fly_loop(params, ground, route, 150.0, 140.0)
+    assert track[-1, 0] < 700.0 - 2.0, "flew into the area without terrain"
+    assert np.hypot(*(track[-1, :2] - track[-6, :2])) < 0.5, "did not stop"
+    h, _ = ground(track[:, 0], track[:, 1])
+    assert np.nanmin(track[:, 2] - h) >= 0.75 * AGL_M
+
+
+def test_batch_of_vehicles_with_their_own_parameters_matches_single_vehicles():
+    route = Route(np.array([[0.0, 0.0], [800.0, 0.0], [800.0, 600.0]]))
+    ground = ramp_ground(0.3, 200.0, 500.0)
+    kp, smoothing = np.array([0.5, 0.8, 1.2]), np.array([10.0, 20.0, 40.0])
+    batch = PreviewParams(target_agl_m=AGL_M, kp=kp, smoothing_m=smoothing).build(route, ground, 3)
+    single = [PreviewParams(target_agl_m=AGL_M, kp=k, smoothing_m=s).build(route, ground, 1)
+              for k, s in zip(kp, smoothing)]
+    rng = np.random.default_rng(1)
+    for k in range(60):
+        e = np.full(3, 8.0 * k) + rng.normal(0, 0.3, 3)
+        alt = 140.0 + rng.normal(0, 1.0, 3)
+        cb = batch.step(Observation(e, np.zeros(3), alt))
+        for i, c in enumerate(single):
+            ci = c.step(Observation(e[i:i + 1], np.zeros(1), alt[i:i + 1]))
+            np.testing.assert_allclose([cb.v_east_mps[i], cb.v_up_mps[i], cb.reference_m[i]],
+                                       [ci.v_east_mps[0], ci.v_up_mps[0], ci.reference_m[0]], rtol=1e-12, atol=1e-12)
+
+
+def test_cli_refuses_the_other_controllers_options(capsys):
+    assert main(["simulate", "--controller", "preview", "--kp", "1.0", "--no-figures"]) == 2
+    assert "--kp is not an option of the preview controller" in capsys.readouterr().err
+
+
+def _held_out_cases():
+    if not SHARED_DATA.exists():
+        return []
+    from terrafollow.tuning.missions import standard_split
+
+    return list(standard_split(SHARED_DATA, per_dem=2, seed=2022, leg_m=500.0)[1])
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("case", _held_out_cases() or [pytest.param(None, marks=pytest.mark.skip("needs ../shared"))],
+                         ids=lambda c: getattr(c, "name", "none"))
+def test_preview_beats_the_paper_controller_on_every_held_out_route(case):
+    from terrafollow.tuning.missions import open_terrain
+
+    terrain, mission = open_terrain(case.dem), case.load()
+    paper = simulate(terrain, mission, ControllerParams(target_agl_m=AGL_M))
+    preview = simulate(terrain, mission, PreviewParams(target_agl_m=AGL_M))
+    assert paper.completed and preview.completed
+    mp, mv = flight_metrics(paper.log, AGL_M), flight_metrics(preview.log, AGL_M)
+    assert mv.agl_error_std_m <= 0.5 * mp.agl_error_std_m, (mv.agl_error_std_m, mp.agl_error_std_m)
+    assert mv.agl_error_abs_p99_m <= 5.0
+    assert mv.min_agl_m >= 0.75 * AGL_M
+    assert mv.flight_time_s <= mp.flight_time_s
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("name, dems, kml", [
+    ("mulhacen", ("N37W004.hgt", "N36W004.hgt"), "mulhacen_mountain.kml"),
+    ("bigtujunga", ("srtm_bigtujunga30m_utm11.tif",), "bigtujunga_steep.kml"),
+])
+def test_check_reports_the_plan_that_the_simulator_then_flies(name, dems, kml, capsys):
+    dem = [str(shared_file("dem", d)) for d in dems]
+    mission = str(shared_file("missions", kml))
+    code = main(["check", "--controller", "preview", "--dem", *dem, "--mission", mission, "--agl", "40"])
+    out = capsys.readouterr().out
+    assert code == 0 and "VERDICT: safe to fly" in out
+    assert "preview-speed-profile" in out and "worst clearance" in out
+    predicted = float(out.split("planned flight time ")[1].split(" s")[0])
+    from terrafollow.mission import load_mission
+    from terrafollow.terrain import Terrain
+
+    with Terrain.open(dem) as terrain:
+        flown = simulate(terrain, load_mission(mission), PreviewParams(target_agl_m=AGL_M))
+    assert abs(flown.log.t_s[-1] - predicted) <= 0.05 * predicted
+
+
+def test_check_refuses_a_route_that_leaves_the_dem(tmp_path, capsys):
+    from terrafollow.scenario import builtin_mission
+    from terrafollow.terrain import builtin_terrain
+
+    m = builtin_mission()
+    with builtin_terrain() as t:
+        west, south, east, north = t.bounds_wgs84
+    lat, lon = m.lat_deg[0], m.lon_deg[0]
+    path = tmp_path / "out.csv"
+    path.write_text(f"lat,lon\n{lat},{lon}\n{lat},{east + 0.01}\n")
+    assert main(["check", "--controller", "preview", "--mission", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "REFUSED" in out and "outside" in out
