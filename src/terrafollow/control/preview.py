@@ -345,19 +345,20 @@ class PreviewController(TerrainFollowingController):
         legs = self._leg_len.shape[0]
         if legs == 0:
             return np.zeros(self.n)
-        leg = np.clip(self._target - 1, 0, legs - 1)
+        leg = np.minimum(np.maximum(self._target - 1, 0), legs - 1)
         proj = (east - self._wp_e[leg]) * self._unit_e[leg] + (north - self._wp_n[leg]) * self._unit_n[leg]
-        s = self._cum[leg] + np.clip(proj, 0.0, self._leg_len[leg])
+        s = self._cum[leg] + np.minimum(np.maximum(proj, 0.0), self._leg_len[leg])
         return np.where(self._complete, self._cum[-1], s)
 
     def _at(self, table: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Linear interpolation of each vehicle's plan row ``table[cfg]`` at distances ``s`` (N,)."""
         d = self.profile
-        x = np.clip(s / d.step_m, 0.0, d.distance_m.size - 1.0)
-        k = np.minimum(x.astype(np.int64), d.distance_m.size - 2) if d.distance_m.size > 1 else np.zeros(self.n, int)
-        if d.distance_m.size == 1:
+        last = d.distance_m.size - 1
+        if last == 0:
             return table[self._cfg, 0]
-        w = np.clip((s - d.distance_m[k]) / np.maximum(d.distance_m[k + 1] - d.distance_m[k], 1e-9), 0.0, 1.0)
+        x = np.minimum(np.maximum(s / d.step_m, 0.0), float(last))
+        k = np.minimum(x.astype(np.int64), last - 1)
+        w = np.minimum(np.maximum((s - d.distance_m[k]) / (d.distance_m[k + 1] - d.distance_m[k]), 0.0), 1.0)
         return table[self._cfg, k] * (1.0 - w) + table[self._cfg, k + 1] * w
 
     def step(self, obs: Observation) -> Command:
@@ -370,8 +371,8 @@ class PreviewController(TerrainFollowingController):
         if self._s_prev is None:
             v_est = np.zeros(self.n)
         else:
-            pred = self._v_est + np.clip(self._v_cmd - self._v_est, -p.decel_hor_mps2 * period,
-                                         p.accel_hor_mps2 * period)
+            pred = self._v_est + np.minimum(np.maximum(self._v_cmd - self._v_est, -p.decel_hor_mps2 * period),
+                                            p.accel_hor_mps2 * period)
             measured = (s - self._s_prev) / period
             v_est = np.maximum(pred + self._SPEED_BLEND * (measured - pred), 0.0)
         self._s_prev, self._v_est = s, v_est
@@ -384,8 +385,8 @@ class PreviewController(TerrainFollowingController):
                           v_est * v_est)
         lead = p.speed_lead_s  # where the vehicle can be after the lead time, accelerating (so it starts from rest)
         q = (s + v_est * lead + 0.5 * p.accel_hor_mps2 * lead * lead - dist[:, 0]) / d.step_m
-        j = np.clip(q.astype(np.int64), 0, self._h - 2)
-        w = np.clip(q - j, 0.0, 1.0)
+        j = np.minimum(np.maximum(q.astype(np.int64), 0), self._h - 2)
+        w = np.minimum(np.maximum(q - j, 0.0), 1.0)
         rows = np.arange(self.n)
         v_plan = np.sqrt(v2[rows, j] * (1.0 - w) + v2[rows, j + 1] * w)
 
@@ -409,8 +410,8 @@ class PreviewController(TerrainFollowingController):
         behind = self._at(self._height, s - v_est * self._lag)
         slope_ahead = self._at(self._slope, s + v_est * self._ff_lead)
         feedback_error = behind - alt
-        v_up = np.clip(slope_ahead * v_est + self._kp * np.nan_to_num(feedback_error),
-                       -self._vmax_ver_n, self._vmax_ver_n)
+        v_up = slope_ahead * v_est + self._kp * np.where(np.isfinite(feedback_error), feedback_error, 0.0)
+        v_up = np.minimum(np.maximum(v_up, -self._vmax_ver_n), self._vmax_ver_n)
         no_descent = ~ahead_valid | ~valid_here | (alt < self._at(self._floor, s))
         v_up = np.where(no_descent, np.maximum(v_up, 0.0), v_up)
         look = np.minimum(s + v_est * self._ff_lead, d.distance_m[-1])
