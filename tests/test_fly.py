@@ -159,6 +159,26 @@ def test_clean_flight_matches_the_simulation(tmp_path, terrain, two_legs):
     assert result.timing.ticks == result.rows and np.all(np.isfinite(log.t_s))
 
 
+def test_preview_controller_flies_as_simulated(tmp_path, terrain, two_legs):
+    """fly --controller preview against the emulator: the figures simulate predicts (issue 9: within 20 %;
+    AGL errors this small are compared within the 0.3 m the noise realisation spreads them)."""
+    from terrafollow.control.preview import PreviewParams
+    from terrafollow.sim.simulator import simulate
+
+    params = PreviewParams(target_agl_m=AGL_M, max_v_hor_mps=SPEED_MPS)
+    limits = CommandLimits(min_clearance_m=MIN_CLEARANCE_M, max_climb_mps=5.0, max_descent_mps=5.0)
+    result, emu, log, lines = run_flight(tmp_path, terrain, two_legs, limits=limits, controller=params)
+    assert result.exit_code == EXIT_COMPLETE, result.reason
+    assert any("preview-plan" in line for line in lines)  # its own pre-flight check
+    assert_clearance_kept(emu)
+    sim = simulate(terrain, load_mission(two_legs), params).log
+    fly_err, sim_err = true_agl(emu) - AGL_M, sim.agl_m - AGL_M
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert abs(rms(fly_err) - rms(sim_err)) < max(0.3, 0.2 * rms(sim_err)), (rms(fly_err), rms(sim_err))
+    assert np.min(true_agl(emu)) == pytest.approx(np.min(sim.agl_m), rel=0.2)
+    assert log.t_s[-1] == pytest.approx(sim.t_s[-1], rel=0.2)
+
+
 def test_takeoff_waits_for_prearm_then_lands_via_the_cli(tmp_path, terrain, short_leg, capsys):
     from terrafollow.cli.main import build_parser
     from terrafollow.link.fly import _Flight  # noqa: F401  (imports done before the vehicle boots)

@@ -26,7 +26,7 @@ from terrafollow.errors import ConfigurationError
 
 @dataclass(frozen=True)
 class RouteProfile:
-    """Ground along a route, arrays of shape (K,) over samples ``step_m`` apart (the last may be closer).
+    """Ground along a route, arrays of shape (K,) over samples evenly ``step_m`` apart.
 
     ``distance_m`` along the route from the first waypoint; ``east_m``/``north_m`` the sample in the
     route's frame; ``leg`` the leg index (waypoint i to i + 1); ``ground_m`` the DEM height (NaN where
@@ -60,7 +60,7 @@ class RouteProfile:
     @classmethod
     def sample(cls, route: Route, ground: GroundFunction, step_m: float = 5.0,
                cell_m: float = 30.0, lateral_m: float = 3.0) -> RouteProfile:
-        """Sample ``route`` every ``step_m`` (m) and read ``ground`` once for all samples and their sides.
+        """Sample ``route`` evenly about every ``step_m`` (m) and read ``ground`` once for all samples and their sides.
 
         ``cell_m`` is the DEM cell size (m), ``lateral_m`` the position error across the route (m).
         """
@@ -72,8 +72,9 @@ class RouteProfile:
         wp = route.waypoints_m
         cum = np.concatenate(([0.0], np.cumsum(route.leg_length_m)))
         total = float(cum[-1])
-        count = max(int(math.ceil(total / step_m - 1e-9)), 1)
-        dist = np.minimum(np.arange(count + 1) * step_m, total)
+        count = max(int(round(total / step_m)), 1)  # uniform spacing, within half a step of step_m
+        spacing = total / count if total > 0 else float(step_m)
+        dist = np.minimum(np.arange(count + 1) * spacing, total)
         if wp.shape[0] < 2:
             leg = np.zeros(dist.size, np.int64)
             east, north = np.full(dist.size, wp[0, 0]), np.full(dist.size, wp[0, 1])
@@ -93,7 +94,7 @@ class RouteProfile:
         across = np.where(valid, np.fmax.reduce(np.where(ok, h, np.nan), axis=0), np.nan)
         envelope = across + _sagitta(dist, centre, valid, float(cell_m), float(step_m))
         return cls(distance_m=dist, east_m=east, north_m=north, leg=leg, ground_m=centre, valid=valid,
-                   envelope_m=envelope, waypoint_distance_m=cum, step_m=float(step_m), cell_m=float(cell_m),
+                   envelope_m=envelope, waypoint_distance_m=cum, step_m=float(spacing), cell_m=float(cell_m),
                    lateral_m=lat)
 
 
