@@ -189,7 +189,8 @@ def run_bound(args: argparse.Namespace) -> int:
 
 def run_controllers(args: argparse.Namespace) -> int:
     from terrafollow.analysis.comparison import ROW_FIELDS, compare_controllers, comparison_figure, comparison_markdown
-    from terrafollow.cli._options import load_controller_values, load_vehicle
+    from terrafollow.cli._options import load_controller_values
+    from terrafollow.vehicle import vehicle_profile
     from terrafollow.control.preview import PreviewParams
     from terrafollow.tuning.missions import _load, cases_from_args, open_terrain, standard_split
 
@@ -200,7 +201,7 @@ def run_controllers(args: argparse.Namespace) -> int:
         cases = tuple(cases_from_args(args.dem, args.mission, args.agl))
     else:
         raise ConfigurationError("give --data DIR, or --dem with --mission files")
-    vehicle = load_vehicle(args.vehicle)
+    vehicle = vehicle_profile(args.vehicle)
     controllers = {"paper": ControllerParams(target_agl_m=args.agl)}
     if args.paper_tuned is not None:
         controllers["paper auto-tuned"] = ControllerParams(target_agl_m=args.agl,

@@ -90,10 +90,12 @@ class PreviewParams:
     step_m : route profile sample spacing, m.
     kp (N,) : feedback gain on the height error, (m/s)/m.
     ff_lead_s (N,) : the feed-forward takes the plan's slope this far ahead (vehicle response lag), s.
-    sensing_lag_s (N,) : delay of the sensed altitude: the error compares it with the plan this far back, s.
+    sensing_lag_s (N,) : delay of the sensed altitude: the error compares it with the plan this far back, s
+        (None: the vehicle's sensing delay plus its altitude-filter lag).
     speed_lead_s : the speed command is the plan this far ahead, s.
     acceptance_radius_m, steering, cross_track_gain_per_s, approach_accel_mps2, corner_error_m :
-        waypoint sequencing and steering, as :class:`~terrafollow.control.ControllerParams`.
+        waypoint sequencing and steering, as :class:`~terrafollow.control.ControllerParams` (the approach
+        and corner budget is WPNAV_ACCEL, the braking the speed plan uses).
     """
 
     name: ClassVar[str] = "preview"
@@ -101,29 +103,31 @@ class PreviewParams:
     max_v_ver_mps: ArrayLike = PAPER_MAX_V_VER_MPS
     max_v_hor_mps: ArrayLike = 15.0
     period_s: float = PAPER_PERIOD_S
-    climb_fraction: ArrayLike = 0.8
-    accel_z_mps2: ArrayLike = 0.8
+    climb_fraction: ArrayLike = 0.9
+    accel_z_mps2: ArrayLike = 1.0
     smoothing_m: ArrayLike = 20.0
     floor_fraction: ArrayLike = 0.8
     dem_cell_m: float | None = None
     envelope_margin_m: float = 0.0
     lateral_margin_m: float = 3.0
     accel_hor_mps2: float = 2.5
-    decel_hor_mps2: float = 1.5
+    decel_hor_mps2: float = 2.5
     speed_fraction: float = 1.05
     step_m: float = 5.0
-    kp: ArrayLike = 0.8
-    ff_lead_s: ArrayLike = 0.4
-    sensing_lag_s: ArrayLike = 0.4
-    speed_lead_s: float = 0.6
+    kp: ArrayLike = 1.0
+    ff_lead_s: ArrayLike = 0.2
+    sensing_lag_s: ArrayLike | None = None
+    speed_lead_s: float = 0.3
     acceptance_radius_m: float = 2.0
     steering: Steering = "leg"
     cross_track_gain_per_s: float = 0.2
-    approach_accel_mps2: float = 1.5
+    approach_accel_mps2: float = 2.5
     corner_error_m: float = 3.0
 
     def __post_init__(self) -> None:
         for name in _PER_VEHICLE:
+            if getattr(self, name) is None:
+                continue
             value = np.asarray(getattr(self, name), dtype=float)
             if value.ndim > 1 or not np.all(np.isfinite(value)) or np.any(value < 0):
                 raise ConfigurationError(f"preview controller {name} must be finite, >= 0 and scalar or (N,), "
@@ -261,8 +265,14 @@ class PreviewController(TerrainFollowingController):
             if np.ndim(getattr(params, name)) and size not in (1, self.n):
                 raise ConfigurationError(f"preview controller {name} has {size} values for {self.n} vehicles")
         cell = params.dem_cell_m if params.dem_cell_m is not None else (cell_m or DEFAULT_CELL_M)
+        # off the route by more than 3 sigma of the position noise the plan follows the ground under the vehicle
+        self._off_route_m = 3.0 * float(self.vehicle.gnss_noise_m)
         self.profile = RouteProfile.sample(route, ground, params.step_m, cell, params.lateral_margin_m)
-        per = {name: np.broadcast_to(np.asarray(getattr(params, name), float), (self.n,)) for name in _PER_VEHICLE}
+        lag = params.sensing_lag_s
+        if lag is None:
+            lag = self.vehicle.sensing_delay_s + self.vehicle.sensing_lag_s
+        per = {name: np.broadcast_to(np.asarray(lag if name == "sensing_lag_s" else getattr(params, name), float),
+                                     (self.n,)) for name in _PER_VEHICLE}
         self._kp, self._ff_lead, self._lag = per["kp"], per["ff_lead_s"], per["sensing_lag_s"]
         self._vmax_ver_n = per["max_v_ver_mps"]
         keys = np.column_stack([per[k] for k in _PLAN_KEYS])
@@ -273,6 +283,7 @@ class PreviewController(TerrainFollowingController):
         self._slope = np.stack([p[1] for p in plans])       # (C, K) dh/ds
         self._cap = np.stack([p[2] for p in plans])         # (C, K) m/s
         self._floor = np.stack([p[3] for p in plans])       # (C, K) raw floor: envelope + floor share of AGL
+        self._ground = _fill_invalid(self.profile.ground_m, self.profile.valid)[None, :].repeat(len(plans), axis=0)
         d = self.profile
         v_top = float(np.max(self._cap)) if self._cap.size else 0.0
         reach = v_top * v_top / (2.0 * params.decel_hor_mps2) + v_top * (params.speed_lead_s + 2 * params.period_s)
@@ -312,7 +323,9 @@ class PreviewController(TerrainFollowingController):
                 np.where(curvature > 0, np.sqrt(c["accel_z_mps2"] / curvature), np.inf),
             ])
         corner = np.sqrt(_corner_speed2(self.route, self.params))
-        at_wp = np.clip(np.searchsorted(d.distance_m, d.waypoint_distance_m), 0, height.size - 1)
+        # the mission is complete on entering the acceptance radius: brake to a stop there, not before
+        corner[-1] = math.sqrt(2.0 * p.decel_hor_mps2 * p.acceptance_radius_m)
+        at_wp = np.minimum(np.rint(d.waypoint_distance_m / ds).astype(np.int64), height.size - 1)  # nearest sample
         np.minimum.at(cap, at_wp, corner)
         bad = d.first_invalid_m
         if math.isfinite(bad):
@@ -377,23 +390,23 @@ class PreviewController(TerrainFollowingController):
             v_est = np.maximum(pred + self._SPEED_BLEND * (measured - pred), 0.0)
         self._s_prev, self._v_est = s, v_est
 
-        # speed profile over the horizon: backward and forward passes from the current speed
+        # speed profile over the horizon: backward and forward passes from the current speed, from where the
+        # vehicle is along the route or, off the leg, as far before the target waypoint as it really is
+        t = self._target
+        de, dn = self._wp_e[t] - east, self._wp_n[t] - north
+        dist_wp = np.hypot(de, dn)
+        s_speed = np.maximum(np.minimum(s, self._cum[t] - dist_wp), 0.0)
         k_last = d.distance_m.size - 1
-        idx = np.minimum((s // d.step_m).astype(np.int64)[:, None] + self._offsets, k_last)     # (N, H)
+        idx = np.minimum((s_speed // d.step_m).astype(np.int64)[:, None] + self._offsets, k_last)     # (N, H)
         dist = d.distance_m[idx]
-        v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, dist, p.accel_hor_mps2, p.decel_hor_mps2,
-                          v_est * v_est)
-        lead = p.speed_lead_s  # where the vehicle can be after the lead time, accelerating (so it starts from rest)
-        q = (s + v_est * lead + 0.5 * p.accel_hor_mps2 * lead * lead - dist[:, 0]) / d.step_m
+        v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, dist, p.accel_hor_mps2, p.decel_hor_mps2)
+        q = (s_speed + v_est * p.speed_lead_s - dist[:, 0]) / d.step_m   # the plan where the vehicle is soon
         j = np.minimum(np.maximum(q.astype(np.int64), 0), self._h - 2)
         w = np.minimum(np.maximum(q - j, 0.0), 1.0)
         rows = np.arange(self.n)
         v_plan = np.sqrt(v2[rows, j] * (1.0 - w) + v2[rows, j + 1] * w)
 
         # horizontal: the paper's steering direction at the planned speed
-        t = self._target
-        de, dn = self._wp_e[t] - east, self._wp_n[t] - north
-        dist_wp = np.hypot(de, dn)
         cross, ue, un = self._cross_track(east, north)
         v_e, v_n = self._horizontal(de, dn, dist_wp, cross, ue, un)
         norm = np.hypot(v_e, v_n)
@@ -406,13 +419,20 @@ class PreviewController(TerrainFollowingController):
         self._v_cmd = speed * move
 
         # vertical: feed-forward of the planned climb at the current speed plus feedback
-        reference = self._at(self._height, s)
-        behind = self._at(self._height, s - v_est * self._lag)
+        # off the route (after a corner, in wind) the ground under the vehicle is not the route's: offset the plan
+        here_m, here_ok = self.ground(east, north)
+        here_m = np.asarray(here_m, float)
+        raw = np.where(np.asarray(here_ok, bool) & np.isfinite(here_m), here_m - self._at(self._ground, s), 0.0)
+        # only beyond the position noise: on the leg it would feed GNSS noise times the side slope to the climb rate
+        noise = self._off_route_m
+        offset = raw if noise == 0 else raw * np.minimum(np.maximum(np.abs(cross) - noise, 0.0) / noise, 1.0)
+        reference = self._at(self._height, s) + offset
+        behind = self._at(self._height, s - v_est * self._lag) + offset
         slope_ahead = self._at(self._slope, s + v_est * self._ff_lead)
         feedback_error = behind - alt
         v_up = slope_ahead * v_est + self._kp * np.where(np.isfinite(feedback_error), feedback_error, 0.0)
         v_up = np.minimum(np.maximum(v_up, -self._vmax_ver_n), self._vmax_ver_n)
-        no_descent = ~ahead_valid | ~valid_here | (alt < self._at(self._floor, s))
+        no_descent = ~ahead_valid | ~valid_here | (alt < self._at(self._floor, s) + offset)
         v_up = np.where(no_descent, np.maximum(v_up, 0.0), v_up)
         look = np.minimum(s + v_est * self._ff_lead, d.distance_m[-1])
         kl = np.minimum(np.rint(look / d.step_m).astype(np.int64), k_last)

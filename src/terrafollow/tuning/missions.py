@@ -201,7 +201,7 @@ class MissionSetup:
 
 TUNED: dict[str, dict[str, float]] = {
     "paper": {"kp": PAPER_KP, "kd": PAPER_KD, "look_ahead_m": 8.0},
-    "preview": {"smoothing_m": 20.0, "floor_fraction": 0.8, "kp": 0.8, "ff_lead_s": 0.4},
+    "preview": {"smoothing_m": 20.0, "floor_fraction": 0.8, "kp": 1.0, "ff_lead_s": 0.2},
 }
 """Each tunable controller's tuned parameters and their defaults (the paper's gains; the preview's defaults)."""
 
