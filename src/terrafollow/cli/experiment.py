@@ -99,7 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="auto-tuned gains of the paper's controller (`tune auto --out`'s autotune.json)")
     q.add_argument("--preview-params", type=Path, metavar="C.json",
                    help="preview controller parameters (`tune auto --controller preview --out`'s autotune.json)")
-    q.add_argument("--vehicle", type=Path, metavar="V.json", help="vehicle model JSON (from `tune identify --out`)")
+    q.add_argument("--vehicle", metavar="NAME|V.json", help="vehicle profile name or JSON (from `tune identify --out`)")
     q.add_argument("--seed", type=int, default=0, help="sensor-noise seed (%(default)s)")
     q.add_argument("--bound-step", type=float, default=5.0, metavar="M", help="bound sample spacing, m (%(default)s)")
     q.add_argument("--no-figures", action="store_true", help="skip the per-mission figures")
