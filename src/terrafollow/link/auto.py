@@ -49,6 +49,7 @@ from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
 from terrafollow.planning import DEFAULT_MAX_ITEMS, PlanError, check_legs
 from terrafollow.planning.items import MAV_FRAME_GLOBAL_TERRAIN_ALT, items_from_mission
+from terrafollow.vehicle import max_level_speed_mps
 from terrafollow.planning.planner import (
     MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
     MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -221,7 +222,9 @@ class _AutoFlight:
 
     def _monitor(self) -> str:
         s, stream, cfg = self.session, self.stream, self.config
-        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle)
+        alt_amsl = s.tel.amsl_alt_m if math.isfinite(s.tel.amsl_alt_m) else 0.0
+        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle,
+                         float(max_level_speed_mps(self.vehicle, alt_amsl)))
         checks = [sup.gnss_jump, sup.dem_under_vehicle, sup.dem_ahead, self._clearance, sup.battery]
         t0 = stream.start()
         while True:

@@ -61,8 +61,12 @@ def take_off(s: Session, cfg: FlyConfig) -> None:
         s.out(f"arming refused ({answer}: {why}); retrying, up to {end - s.now():.0f} s more")
         s.wait(lambda: False, 2.0)
     s.out("armed")
+    start_alt = s.tel.relative_alt_m
     result = s.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, agl)
-    if result != mavlink.MAV_RESULT_ACCEPTED:
+    # a retry after a lost COMMAND_ACK is refused by ArduCopter (no take-off once off the ground):
+    # the vehicle climbing means the first one was accepted
+    if result != mavlink.MAV_RESULT_ACCEPTED and not s.wait(
+            lambda: s.tel.relative_alt_m > (start_alt if math.isfinite(start_alt) else 0.0) + 0.3, 2.0):
         raise LinkError(f"take-off refused ({result_name(result)})")
     s.out(f"taking off to {agl:g} m above home")
     end = s.now() + cfg.takeoff_timeout_s
