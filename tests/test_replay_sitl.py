@@ -36,12 +36,12 @@ def record(run):
     return folder, read_record(folder / "fly.tlog", folder / "autopilot")
 
 
-def replay_closed(run):
+def replay_closed(run, vehicle=SITL):
     dems, mission, ctrl = CASES[run]
     folder, rec = record(run)
     params = ControllerParams(target_agl_m=40.0, max_v_hor_mps=9.0, steering="leg", **ctrl)
     with Terrain.open([shared_file(*d) for d in dems]) as terrain:
-        return closed_loop(terrain, load_mission(shared_file(*mission)), params, SITL,
+        return closed_loop(terrain, load_mission(shared_file(*mission)), params, vehicle,
                            read_flight_log(folder / "fly.csv"), rec)
 
 
@@ -123,3 +123,32 @@ def test_noise_does_not_depend_on_the_batch():
                                                               max_v_hor_mps=9.0), noisy, n=1, max_time_s=60.0,
                            record=False)
     assert pair.summary.agl_error_std_m[0] == pytest.approx(alone.summary.agl_error_std_m[0], rel=1e-9)
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_identified_from_one_recording_predicts_another():
+    """`tune identify --flight` on the 0.94 km slope flight, started far from the truth, recovers
+    ArduCopter's defaults (WPNAV_ACCEL_Z 1, PSC_JERK_Z 5, WPNAV_ACCEL 2.5 m/s^2, hover throttle 0.39)
+    and the profile it gives predicts the 6.2 km Mulhacén flight within the fidelity bounds."""
+    from dataclasses import replace
+
+    from terrafollow.tuning.identify_flight import identify_flight
+
+    _, rec = record("calicanto_slope_paper_L8")
+    start = replace(SITL, wpnav_accel_z_mps2=2.0, psc_jerk_z_mps3=10.0, mot_thst_hover=0.6,
+                    wpnav_accel_mps2=4.0, psc_jerk_xy_mps3=10.0, atc_input_tc_s=0.3)
+    fit = identify_flight(rec, start, windows=8)
+    assert fit.fitted["wpnav_accel_z_mps2"] == pytest.approx(1.0, rel=0.2)
+    assert fit.fitted["psc_jerk_z_mps3"] == pytest.approx(5.0, rel=0.2)
+    assert fit.fitted["mot_thst_hover"] == pytest.approx(0.39, abs=0.05)
+    assert fit.fitted["wpnav_accel_mps2"] == pytest.approx(2.5, rel=0.15)
+    assert fit.measured["baro_noise_m"] < 0.05 and fit.measured["gnss_noise_m"] < 0.05  # SITL: noise-free
+    assert np.all(fit.rms_after_mps[1:] < 0.5 * fit.rms_before_mps[1:])  # north and up, where it flew
+    r = replay_closed("mulhacen_paper_L4", fit.vehicle)
+    real, sim = r.recorded_metrics, r.simulated_metrics
+    assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
+    assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
+    assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
+    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
+    assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)

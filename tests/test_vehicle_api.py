@@ -51,7 +51,13 @@ def test_sensed_altitude_lags_and_is_noisy_only_with_rng():
     alt_noise = np.array([s.alt_m[0] for s in samples]) - clean.alt_m[0]
     east_noise = np.array([s.position_m[0, 0] for s in samples]) - veh.position_m[0, 0]
     assert np.ptp(alt_noise) == 0.0
-    assert east_noise.std() == pytest.approx(prm.gnss_noise_m, rel=0.1)
+    assert np.ptp(east_noise) == 0.0                             # GNSS error wanders too (gnss_noise_tc_s)
+    veh2 = Multicopter(prm, [[0.0, 0.0, 100.0]])
+    wander = []
+    for _ in range(5000):                                        # 1000 s: 200 correlation times
+        veh2.advance(0.2)
+        wander.append(veh2.sense(rng).position_m[0, 0])
+    assert np.std(wander) == pytest.approx(prm.gnss_noise_m, rel=0.15)
 
 
 def test_altitude_noise_is_correlated_in_time():

@@ -33,14 +33,14 @@ def register(sub) -> None:
     p.set_defaults(func=run, vehicle="arducopter-sitl")
 
 
-def _sources(args) -> tuple[Path | None, Path | None, Path | None]:
-    log: Path = args.log
+def record_sources(log: Path, tlog: Path | None, dataflash: Path | None) -> tuple[Path | None, Path | None, Path | None]:
+    """(fly CSV, .tlog, DataFlash) for LOG: a fly CSV finds its .tlog and autopilot/ folder beside it."""
     if not log.exists():
         raise ConfigurationError(f"{log}: no such file")
     suffix = log.suffix.lower()
     csv_log = log if suffix == ".csv" else None
-    tlog = args.tlog or (log if suffix == ".tlog" else None)
-    dataflash = args.dataflash or (log if suffix == ".bin" else None)
+    tlog = tlog or (log if suffix == ".tlog" else None)
+    dataflash = dataflash or (log if suffix == ".bin" else None)
     if csv_log is not None:
         tlog = tlog or next(iter(sorted(log.parent.glob("*.tlog"))), None)
         dataflash = dataflash or (log.parent / "autopilot" if (log.parent / "autopilot").is_dir() else None)
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from terrafollow.cli._options import vehicle_params
     from terrafollow.replay import closed_loop, open_loop_drift, read_flight_log, read_record
 
-    csv_log, tlog, dataflash = _sources(args)
+    csv_log, tlog, dataflash = record_sources(args.log, args.tlog, args.dataflash)
     record = read_record(tlog, dataflash)
     vehicle = vehicle_params(args)
     drift = open_loop_drift(record, vehicle, args.window)

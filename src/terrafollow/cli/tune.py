@@ -19,10 +19,10 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from terrafollow.vehicle import vehicle_profile
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
 from terrafollow.errors import ConfigurationError, TerrafollowError
-from terrafollow.tuning.identify import BOUNDS, IDENTIFIED
+from terrafollow.tuning.identify import BOUNDS, FLIGHT_BOUNDS, IDENTIFIED
+from terrafollow.vehicle import vehicle_profile
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -89,10 +89,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     _scale_args(s)
     s.set_defaults(func=run_auto)
 
-    s = tsub.add_parser("identify", help="fit the vehicle model's vertical response to a logged step")
-    s.add_argument("log", type=Path, help="terrafollow flight-log .csv or MAVLink .tlog of an altitude step")
-    s.add_argument("--fit", nargs="+", action="extend", metavar="PARAM", choices=sorted(BOUNDS), default=None,
-                   help=f"VehicleParams fields to fit (default {' '.join(IDENTIFIED)}; choices {', '.join(sorted(BOUNDS))})")
+    s = tsub.add_parser("identify", help="fit the vehicle model to a real flight (--flight) or to a logged altitude step",
+                        description="--flight: the whole model (vertical and horizontal shaping, acceleration loop, "
+                                    "attitude lag, latency, sensor noise) from a flight's .tlog and/or DataFlash log, by "
+                                    "replaying its setpoints open loop. Without it: the vertical response to a logged step.")
+    s.add_argument("log", type=Path, help="with --flight: a terrafollow fly CSV (its .tlog and autopilot/ beside it), "
+                                          "a .tlog or a DataFlash .bin; else a flight-log .csv or .tlog of an altitude step")
+    s.add_argument("--flight", action="store_true", help="identify from a whole flight's setpoints and response")
+    s.add_argument("--dataflash", type=Path, metavar="BIN|DIR", help="with --flight: the autopilot's DataFlash log")
+    s.add_argument("--fit", nargs="+", action="extend", metavar="PARAM", default=None,
+                   help=f"VehicleParams fields to fit (step default {' '.join(IDENTIFIED)}, choices {', '.join(sorted(BOUNDS))}; "
+                        f"--flight default and choices {', '.join(sorted(FLIGHT_BOUNDS))})")
     s.add_argument("--vehicle", metavar="NAME|V.json", help="starting vehicle profile or JSON (the parameters not fitted come from it)")
     s.add_argument("--out", type=Path, help="write the identified vehicle model as JSON (for --vehicle)")
     s.set_defaults(func=run_identify)
@@ -270,13 +277,20 @@ def run_auto(args: argparse.Namespace) -> int:
 
 
 def run_identify(args: argparse.Namespace) -> int:
-    from terrafollow.tuning.identify import identify, read_step_log
+    if args.flight:
+        result = _identify_flight(args)
+    else:
+        from terrafollow.tuning.identify import identify, read_step_log
 
-    log = read_step_log(args.log)
-    result = identify(log, base=vehicle_profile(args.vehicle), names=tuple(dict.fromkeys(args.fit or IDENTIFIED)))
-    print(f"{result.source}: {result.samples} altitude samples, RMS residual {result.rms_residual_m:.3f} m")
-    for name, value in result.fitted.items():
-        print(f"  {name} = {value:.3f}")
+        names = tuple(dict.fromkeys(args.fit or IDENTIFIED))
+        bad = sorted(set(names) - set(BOUNDS))
+        if bad:
+            raise ConfigurationError(f"--fit: {bad} cannot be fitted to a step; choose from {sorted(BOUNDS)}")
+        log = read_step_log(args.log)
+        result = identify(log, base=vehicle_profile(args.vehicle), names=names)
+        print(f"{result.source}: {result.samples} altitude samples, RMS residual {result.rms_residual_m:.3f} m")
+        for name, value in result.fitted.items():
+            print(f"  {name} = {value:.3f}")
     if args.out is not None:
         try:
             args.out.write_text(json.dumps(asdict(result.vehicle), indent=1))
@@ -284,3 +298,20 @@ def run_identify(args: argparse.Namespace) -> int:
             raise TerrafollowError(f"{args.out}: cannot write: {exc.strerror}") from None
         print(f"wrote {args.out} (use with --vehicle)")
     return 0
+
+
+def _identify_flight(args: argparse.Namespace):
+    from terrafollow.cli.replay import record_sources
+    from terrafollow.replay import read_record
+    from terrafollow.tuning.identify_flight import identify_flight
+
+    _, tlog, dataflash = record_sources(args.log, None, args.dataflash)
+    record = read_record(tlog, dataflash)
+    names = tuple(dict.fromkeys(args.fit or FLIGHT_BOUNDS))
+    fit = identify_flight(record, vehicle_profile(args.vehicle), names)
+    print(f"{record.source}: {record.cmd_t_s.size} setpoints, {fit.windows} windows replayed")
+    print("velocity residual RMS east/north/up, m/s: before " + " / ".join(f"{v:.3f}" for v in fit.rms_before_mps)
+          + ", after " + " / ".join(f"{v:.3f}" for v in fit.rms_after_mps))
+    for name, value in {**fit.fitted, **fit.measured}.items():
+        print(f"  {name} = {value:.4g}" + ("  (measured)" if name in fit.measured else ""))
+    return fit

@@ -38,6 +38,11 @@ BOUNDS: dict[str, tuple[float, float]] = {"wpnav_accel_z_mps2": (0.2, 8.0), "sen
                                           "psc_jerk_z_mps3": (0.5, 50.0), "sensing_lag_s": (0.0, 1.5),
                                           "thrust_time_constant_s": (0.0, 0.5)}
 """Parameters that can be fitted and their search bounds (SI)."""
+FLIGHT_BOUNDS: dict[str, tuple[float, float]] = {
+    "wpnav_accel_z_mps2": (0.2, 8.0), "psc_jerk_z_mps3": (0.5, 50.0), "mot_thst_hover": (0.1, 0.9),
+    "wpnav_accel_mps2": (0.5, 10.0), "psc_jerk_xy_mps3": (0.5, 50.0), "atc_input_tc_s": (0.02, 1.0),
+}
+"""Parameters ``tune identify --flight`` fits (``terrafollow.tuning.identify_flight``), and their bounds (SI)."""
 IDENTIFIED: tuple[str, ...] = ("wpnav_accel_z_mps2", "sensing_delay_s")
 """Fitted by default: what a step log determines well. The jerk limit, the sensing low-pass and the
 thrust lag all delay the onset much as the sensing delay does, so a step alone cannot tell them apart

@@ -47,15 +47,13 @@ class VehicleParams:
       0.56 here) and the integrator brings the rest in about a second. That is why the real
       climb rate trails its target by ~0.12 s (SITL recordings) although AC_PosControl feeds the
       desired acceleration forward. The integrator also absorbs vertical drag. ``psc_accz_p`` 0
-      (the default) stands for an ideal loop: thrust follows the target, drag compensated, after the
-      motor lag; the ``arducopter-sitl`` profile sets ArduCopter's 0.5 / 1.0.
+      stands for an ideal loop (thrust follows the target, drag compensated, after the motor lag).
     - ``thrust_time_constant_s``: motor spin-up, first-order lag inside that loop, 0.05 s.
     - ``command_latency_s``: from the instant the telemetry a command was computed from was sampled
       to the instant the autopilot acts on the command: GLOBAL_POSITION_INT streams at 10 Hz, so
       the newest sample is 0-100 ms old when the 5 Hz loop runs, plus ~2.5 ms of link and
       scheduling. The SITL recordings measure 2.5-128 ms, 53 ms on average (the phase between the
-      two clocks drifts); 0.05 s by default, 0.053 s in ``arducopter-sitl``. A command takes effect
-      exactly then (the physics step is split).
+      two clocks drifts): 0.053 s. A command takes effect exactly then (the physics step is split).
 
     Airframe:
 
@@ -76,14 +74,13 @@ class VehicleParams:
     jump at every read; 0: white); ``baro_noise_m`` (1-sigma of the altitude-estimate error) with
     correlation time ``baro_noise_tc_s``; noise only when ``sense`` gets a generator. The altitude
     read is the true altitude ``sensing_delay_s`` ago, low-passed with time constant
-    ``sensing_lag_s`` (0.1 s and 0.3 s by default). In SITL (noise-free barometer) the EKF altitude
+    ``sensing_lag_s`` (0 and 0.1 s by default: a real EKF's altitude trails a climb a little). In SITL (noise-free barometer) the EKF altitude
     the autopilot reports equals the simulator's true altitude to 5 cm with no lag: all four are zero
     in ``arducopter-sitl``.
 
-    Simulation: ``physics_dt_s``, the integration step, 0.05 s by default. AC_PosControl runs at
-    400 Hz and its jerk-limited shaping is not step-size invariant: replaying SITL's own commands, a
-    0.05 s step leaves the desired climb rate 0.077 m/s RMS off the autopilot's, 0.01 s (the
-    ``arducopter-sitl`` profile) 0.010 m/s.
+    Simulation: ``physics_dt_s``, the integration step, 0.01 s. AC_PosControl runs at 400 Hz and
+    its jerk-limited shaping is not step-size invariant: replaying SITL's own commands, a 0.05 s
+    step leaves the desired climb rate 0.077 m/s RMS off the autopilot's, 0.01 s 0.010 m/s.
     """
 
     wpnav_speed_up_mps: float = 2.5
@@ -99,7 +96,7 @@ class VehicleParams:
     psc_posz_p: float = 1.0
     psc_velz_p: float = 5.0
     atc_input_tc_s: float = 0.15
-    psc_accz_p: float = 0.0
+    psc_accz_p: float = 0.5
     psc_accz_i: float = 1.0
     mot_thst_hover: float = 0.39
     thrust_time_constant_s: float = 0.05
@@ -114,13 +111,13 @@ class VehicleParams:
     motor_efficiency: float = 0.85
     avionics_power_w: float = 15.0
     gnss_noise_m: float = 0.3
-    gnss_noise_tc_s: float = 0.0
+    gnss_noise_tc_s: float = 5.0
     baro_noise_m: float = 0.1
     baro_noise_tc_s: float = 1.0
-    sensing_delay_s: float = 0.1
-    sensing_lag_s: float = 0.3
-    command_latency_s: float = 0.05
-    physics_dt_s: float = 0.05
+    sensing_delay_s: float = 0.0
+    sensing_lag_s: float = 0.1
+    command_latency_s: float = 0.053
+    physics_dt_s: float = 0.01
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -1,15 +1,12 @@
-"""Named vehicle profiles.
+"""Named vehicle profiles: the ArduCopter quad calibrated on the SITL recordings, with two sensor sets.
 
 ``arducopter-sitl`` reproduces the shared recordings of ``terrafollow fly`` against ArduCopter 4.7
-SITL (``terrafollow replay``, docs/vehicle-model.md): ArduCopter's vertical acceleration PI
-(PSC_ACCZ_P/I around MOT_THST_HOVER), a 10 ms physics step (AC_PosControl's jerk-limited shaping is
-not step-size invariant), the measured 53 ms mean command latency, and SITL's ideal sensors (its
-barometer is noise-free and the altitude the autopilot reports is its simulator's true state).
-``arducopter`` (still the default) is the model the step-response table was calibrated on: an
-ideal vertical acceleration loop, a 50 ms step, and typical real-vehicle sensors (altitude 0.1 s
-old and smoothed over 0.3 s with 0.1 m of wandering error, 0.3 m of GNSS noise). The SITL
-recordings show its altitude lag is not what ArduCopter's EKF does; making the SITL dynamics the
-default waits on re-baselining the figures that rest on it (see docs/vehicle-model.md).
+SITL (``terrafollow replay``; docs/vehicle-model.md): SITL's barometer is noise-free and the
+altitude and position the autopilot reports are its simulator's true state, so no sensor noise,
+delay or lag. ``arducopter`` (the default) is the same airframe and autopilot with a real vehicle's
+sensors: an altitude estimate with 0.1 m of error wandering over ~1 s that trails climbs by 0.1 s,
+and 0.3 m of GNSS position error wandering over ~5 s. Those sensor figures are typical values, not
+measured here (no real-vehicle recording is shared): fit your own with ``terrafollow tune identify``.
 """
 
 from __future__ import annotations
@@ -25,8 +22,7 @@ DEFAULT_PROFILE = "arducopter"
 
 PROFILES: dict[str, VehicleParams] = {
     "arducopter": VehicleParams(),
-    "arducopter-sitl": replace(VehicleParams(), psc_accz_p=0.5, psc_accz_i=1.0, physics_dt_s=0.01,
-                               command_latency_s=0.053, gnss_noise_m=0.0, baro_noise_m=0.0, sensing_delay_s=0.0,
+    "arducopter-sitl": replace(VehicleParams(), gnss_noise_m=0.0, baro_noise_m=0.0, sensing_delay_s=0.0,
                                sensing_lag_s=0.0),
 }
 
