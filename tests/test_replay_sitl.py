@@ -152,3 +152,30 @@ def test_identified_from_one_recording_predicts_another():
     assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
     assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
     assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_replay_cli_open_and_closed_loop(tmp_path, capsys):
+    from terrafollow.cli.main import main
+
+    folder = shared_file("sitl", "calicanto_slope_paper_L8")
+    code = main(["replay", str(folder / "fly.csv"), "--closed-loop", "--dem", str(shared_file("dem", "N39W001.hgt")),
+                 "--mission", str(folder / "calicanto_slope.kml"), "--agl", "40", "--look-ahead", "8",
+                 "--steering", "leg", "--speed", "9", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "open loop, worst 20 s window" in out and "time in horizontal stop" in out
+    assert (tmp_path / "replay_drift.png").stat().st_size > 10_000
+    assert (tmp_path / "replay_simulated.csv").exists()
+
+
+def test_replay_refuses_bad_logs_naming_them(tmp_path, capsys):
+    from terrafollow.cli.main import main
+
+    assert main(["replay", str(tmp_path / "missing.tlog")]) == 2
+    assert "missing.tlog" in capsys.readouterr().err
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(b"\x00\x01not a tlog" * 50)
+    assert main(["replay", str(junk)]) == 2
+    assert "junk.tlog" in capsys.readouterr().err
