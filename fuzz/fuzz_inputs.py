@@ -61,7 +61,12 @@ _KML = """<?xml version="1.0" encoding="UTF-8"?>
 <Placemark><name>route</name><LineString><altitudeMode>relativeToGround</altitudeMode>
 <coordinates>-3.35,37.0,40 -3.31,37.05,40 -3.30,37.10,40</coordinates></LineString></Placemark>
 <Placemark><name>WP1</name><Point><coordinates>-3.35,37.0,40</coordinates></Point></Placemark>
-<Placemark><name>t</name><gx:Track><gx:altitudeMode>absolute</gx:altitudeMode><gx:coord>-3.3 37.0 1200</gx:coord></gx:Track></Placemark>
+</Document></kml>
+"""
+_KML_TRACK = """<?xml version="1.0" encoding="UTF-8"?>
+<kml xmlns="http://www.opengis.net/kml/2.2" xmlns:gx="http://www.google.com/kml/ext/2.2"><Document>
+<Placemark><name>t</name><MultiGeometry><gx:Track><gx:altitudeMode>absolute</gx:altitudeMode><gx:coord>-3.3 37.0 1200</gx:coord>
+<gx:coord>-3.31 37.01 1210</gx:coord></gx:Track><LineString><coordinates>-3.32,37.02 -3.33,37.03</coordinates></LineString></MultiGeometry></Placemark>
 </Document></kml>
 """
 _KML_POINTS = """<?xml version="1.0" encoding="ISO-8859-1"?>
@@ -123,7 +128,8 @@ def _simple(command: int, frame: int, lat: float, lon: float, alt: float, jump: 
 
 _PLANS = (
     _plan([_simple(22, 3, 0, 0, 30, 1), _simple(16, 3, 37.01, -3.34, 40, 2, AltitudeMode=3, Altitude=40),
-           _simple(178, 2, 0, 0, 0, 3), _simple(16, 10, 37.02, -3.33, 40, 4), _simple(177, 2, 2, 1, 0, 5),
+           _simple(178, 2, 0, 0, 0, 3, params=[1, 6, -1, 0, 0, 0, 0]), _simple(16, 10, 37.02, -3.33, 40, 4),
+           _simple(177, 2, 0, 0, 0, 5, params=[2, 1, 0, 0, 0, 0, 0]),
            _simple(20, 2, 0, 0, 0, 6)]),
     _plan([{"type": "ComplexItem", "complexItemType": "survey", "version": 5,
             "TransectStyleComplexItem": {"CameraCalc": {"DistanceMode": 3, "DistanceToSurface": 50},
@@ -135,9 +141,11 @@ _PLANS = (
 
 @dataclass(frozen=True)
 class Corpus:
-    """Seed files of every format: real files from ``../shared/data`` where present, plus generated ones."""
+    """Seed files of every format: real files from ``../shared/data`` where present, plus generated ones;
+    ``bomb``: a KMZ whose KML inflates far past the mission size limit."""
 
     seeds: dict[str, tuple[bytes, ...]]
+    bomb: bytes
 
 
 def _kmz(kml: bytes, name: str = "doc.kml", extra: dict[str, bytes] | None = None) -> bytes:
@@ -200,12 +208,13 @@ NODATA_value -9999
 """
 
 
-def build_corpus() -> Corpus:
-    """Seeds for every format (``../shared/data`` files are read in place, never copied into the repo)."""
+def build_corpus(bomb_bytes: int = 1 << 30) -> Corpus:
+    """Seeds for every format (``../shared/data`` files are read in place, never copied into the repo),
+    and a zip bomb inflating to ``bomb_bytes``."""
     def shared(pattern: str) -> list[bytes]:
         return [p.read_bytes() for p in sorted(SHARED.glob(pattern))] if SHARED.is_dir() else []
 
-    kml = shared("missions/*.kml") + [_KML.encode(), _KML_POINTS.encode("latin-1")]
+    kml = shared("missions/*.kml") + [_KML.encode(), _KML_TRACK.encode(), _KML_POINTS.encode("latin-1")]
     seeds = {
         "plan": [p.encode() for p in _PLANS],
         "wpl": [_WPL.encode(), _WPL_120.encode()],
@@ -217,7 +226,7 @@ def build_corpus() -> Corpus:
         "hgt": shared("dem/N37W004.hgt") or [b"\x00\x01" * (1201 * 1201)],
         "asc": shared("dem/*.asc") + [_ASC.encode()],
     }
-    return Corpus({k: tuple(v) for k, v in seeds.items()})
+    return Corpus({k: tuple(v) for k, v in seeds.items()}, zip_bomb(bomb_bytes))
 
 
 # -- strategies ---------------------------------------------------------------------------------
@@ -234,6 +243,11 @@ _NUMBERS = [b"0", b"-1", b"1e309", b"-1e309", b"nan", b"NaN", b"inf", b"1e-320",
             b"-2147483649", b"9" * 400, b"1" * 5000, b"", b"1,5", b"0.", b".", b"-", b"1e", b"1.7976931348623157e308",
             b"37.05", b"-3.31", b"40", b"1", b"2", b"3", b"10", b"16", b"0.5"]
 _NUMBER = re.compile(rb"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+
+
+def _percent(percent: int) -> st.SearchStrategy[bool]:
+    """True in about ``percent`` % of draws (hypothesis favours the ends of an integer range, so use its middle)."""
+    return st.integers(0, 99).map(lambda k: 30 <= k < 30 + percent)
 
 
 @st.composite
@@ -288,14 +302,17 @@ _COMMANDS = [16, 17, 18, 19, 20, 21, 22, 31, 36, 82, 84, 85, 93, 94, 80, 95, 177
 @st.composite
 def plan_documents(draw: st.DrawFn) -> bytes:
     """Random QGC plans: SimpleItems and ComplexItems with absurd numbers, nulls, wrong types."""
-    number = st.one_of(st.none(), st.floats(), st.integers(-(10 ** 400), 10 ** 400), st.booleans(), st.text(max_size=3),
-                       st.sampled_from([0, 37.0, -3.3, 40, 1, 2, -1, -2]))
+    absurd = st.one_of(st.none(), st.floats(), st.integers(-(10 ** 400), 10 ** 400), st.booleans(), st.text(max_size=3))
+    plausible = st.one_of(st.floats(-89.0, 89.0), st.sampled_from([0, 37.0, -3.3, 40, 1, 2, -1, -2, None]))
+    # mostly plausible values, so that inputs get past the first item into the mission rules
+    number = _percent(10).flatmap(lambda bad: absurd if bad else plausible)
 
     def simple() -> st.SearchStrategy[dict]:
         return st.fixed_dictionaries(
             {"type": st.just("SimpleItem"), "command": st.one_of(st.sampled_from(_COMMANDS), number),
              "frame": st.one_of(st.sampled_from([0, 2, 3, 5, 6, 10, 11, 1, 99]), number),
-             "params": st.one_of(st.lists(number, min_size=7, max_size=7), st.lists(number, max_size=9))},
+             "params": st.one_of(st.lists(number, min_size=7, max_size=7), st.lists(number, min_size=7, max_size=7),
+                                 st.lists(number, max_size=9))},
             optional={"doJumpId": st.one_of(st.integers(-2, 20), number), "AltitudeMode": st.sampled_from([1, 2, 3, None]),
                       "Altitude": number, "coordinate": st.lists(number, max_size=4)})
 
@@ -310,15 +327,20 @@ def plan_documents(draw: st.DrawFn) -> bytes:
                   "landingApproachCoordinate": st.lists(number, max_size=4), "loiterCoordinate": st.lists(number, max_size=4),
                   "landCoordinate": st.lists(number, max_size=4), "useDoChangeSpeed": st.booleans(),
                   "finalApproachSpeed": number, "altitudesAreRelative": _json_value()})
-    items = st.lists(st.one_of(simple(), complex_item, _json_value()), max_size=12)
-    mission = st.fixed_dictionaries({"items": items},
-                                    optional={"version": st.sampled_from([1, 2, 3]), "plannedHomePosition": st.lists(number, max_size=4),
-                                              "hoverSpeed": number, "cruiseSpeed": number, "vehicleType": number,
-                                              "complexItems": _json_value()})
-    doc = st.fixed_dictionaries({"fileType": st.sampled_from(["Plan", "Plan", "plan"]), "mission": st.one_of(mission, _json_value())})
-    text = json.dumps(draw(doc), allow_nan=True)
-    if draw(st.booleans()):
-        text = "[" * draw(st.integers(0, 200_000)) + text          # nesting deeper than the recursion limit
+    items = st.lists(st.integers(0, 99).flatmap(lambda k: complex_item if 30 <= k < 40 else _json_value() if 40 <= k < 45 else simple()),
+                     max_size=12)
+    mission = st.fixed_dictionaries({"items": items, "version": st.integers(0, 99).map(lambda k: {33: 1, 34: 3}.get(k, 2))},
+                                    optional={"plannedHomePosition": st.lists(number, min_size=3, max_size=3),
+                                              "hoverSpeed": number, "cruiseSpeed": number, "vehicleType": number})
+    rare = draw(st.integers(0, 99))     # a few documents break the top level
+    doc = {"fileType": "plan" if rare == 40 else "Plan",
+           "mission": draw(_json_value()) if rare == 41 else draw(mission)}
+    if rare == 42:
+        doc["mission"]["complexItems"] = []
+    text = json.dumps(doc, allow_nan=True)
+    if draw(_percent(5)):                                           # nesting deeper than the recursion limit
+        depth = draw(st.integers(0, 200_000))
+        text = "[" * depth + text + "]" * depth
     return text.encode()
 
 
@@ -395,11 +417,11 @@ def kml_documents(draw: st.DrawFn) -> bytes:
 @st.composite
 def kmz_documents(draw: st.DrawFn, kml_seeds: tuple[bytes, ...], bomb: bytes) -> bytes:
     """Zips: a mutated or generated KML under several names, several entries, stored or deflated, or the bomb."""
-    choice = draw(st.integers(0, 9))
-    if choice == 0:
+    if draw(_percent(5)):
         return bomb
     kml = draw(st.one_of(mutated(kml_seeds), kml_documents()))
-    names = draw(st.lists(st.sampled_from(["doc.kml", "DOC.KML", "a.kml", "dir/b.kml", "x.txt", "../evil.kml"]), min_size=1, max_size=3))
+    names = draw(st.lists(st.sampled_from(["doc.kml", "DOC.KML", "a.kml", "dir/b.kml", "x.txt", "../evil.kml"]), min_size=1, max_size=3,
+                          unique=True))
     buf = io.BytesIO()
     method = draw(st.sampled_from([zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA]))
     with zipfile.ZipFile(buf, "w", method) as z:
@@ -420,7 +442,7 @@ def asc_documents(draw: st.DrawFn) -> bytes:
     alternatives = {"xllcorner": "xllcenter", "yllcorner": "yllcenter", "cellsize": "dx"}
     lines = []
     for key in keys:
-        if draw(st.integers(0, 9)) == 0:
+        if draw(_percent(10)):
             continue
         if key in alternatives and draw(st.booleans()):
             key = alternatives[key]
@@ -497,7 +519,7 @@ def strategy(fmt: str, corpus: Corpus) -> st.SearchStrategy[bytes]:
     if fmt == "kml":
         return st.one_of(mutated(seeds), kml_documents())
     if fmt == "kmz":
-        return st.one_of(mutated(seeds), kmz_documents(corpus.seeds["kml"], _bomb()))
+        return st.one_of(mutated(seeds), kmz_documents(corpus.seeds["kml"], corpus.bomb))
     if fmt == "asc":
         return st.one_of(mutated(seeds), asc_documents())
     if fmt == "hgt":
@@ -506,15 +528,6 @@ def strategy(fmt: str, corpus: Corpus) -> st.SearchStrategy[bytes]:
         small = tuple(s for s in seeds if len(s) < 100_000) or seeds
         return st.one_of(mutated(seeds, max_ops=3), mutated(small), damaged_geotiffs(small))
     raise ValueError(fmt)
-
-
-_BOMB: list[bytes] = []
-
-
-def _bomb() -> bytes:
-    if not _BOMB:
-        _BOMB.append(zip_bomb())
-    return _BOMB[0]
 
 
 # -- the property -------------------------------------------------------------------------------
@@ -564,7 +577,7 @@ def peak_rss_bytes() -> int:
 
 def _worker(fmt: str, count: int, seed_value: int, work: Path, out: io.TextIOBase) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_SPACE_LIMIT_BYTES, ADDRESS_SPACE_LIMIT_BYTES))
-    corpus = build_corpus()
+    corpus = build_corpus(bomb_bytes=1 << 30 if fmt == "kmz" else 0)
     path = work / FILE_NAME.get(fmt, f"input{SUFFIX[fmt]}")
     done = [0]
 

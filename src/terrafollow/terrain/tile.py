@@ -236,13 +236,15 @@ class Tile:
         total = self.height * self.width
         voids = 0
         lo, hi = math.inf, -math.inf
-        step = max(1, (1 << 20) // self.width)  # about 1 M cells per read
-        for r0 in range(0, self.height, step):
-            arr = self._read(r0, 0, min(step, self.height - r0), self.width)
-            finite = np.isfinite(arr)
-            voids += int(arr.size - np.count_nonzero(finite))
-            if finite.any():
-                lo, hi = min(lo, float(np.nanmin(arr))), max(hi, float(np.nanmax(arr)))
+        cols = min(self.width, 1 << 20)          # at most about 1 M cells per read, however wide the raster
+        rows = max(1, (1 << 20) // cols)
+        for r0 in range(0, self.height, rows):
+            for c0 in range(0, self.width, cols):
+                arr = self._read(r0, c0, min(rows, self.height - r0), min(cols, self.width - c0))
+                finite = np.isfinite(arr)
+                voids += int(arr.size - np.count_nonzero(finite))
+                if finite.any():
+                    lo, hi = min(lo, float(np.nanmin(arr))), max(hi, float(np.nanmax(arr)))
         if voids == total:
             return 1.0, None, None
         return voids / total, lo, hi
