@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ast
 import subprocess
 import sys
 
@@ -53,3 +54,49 @@ def test_repeated_dem_option_opens_every_tile(tmp_path, capsys):
     out = capsys.readouterr()
     assert code == 0, out.err
     assert "without valid DEM data" not in out.out
+
+
+# -- start-up: --help imports no heavy library (issue 14) --------------------------------------------
+
+HEAVY = ("rasterio", "matplotlib", "pyproj", "scipy", "pymavlink", "dask", "distributed", "numba")
+# terrafollow.link's __init__ imports its runtime (pymavlink, PROJ) eagerly; the link split rewrites it,
+# after which it can be made lazy like terrafollow.terrain's and these marks removed (strict: they fail
+# as soon as the command gets light).
+_LINK_EAGER = pytest.mark.xfail(strict=True, reason="terrafollow.link/__init__ imports pymavlink eagerly")
+
+
+def _modules_after(code: str) -> dict[str, bool]:
+    probe = f"import sys\n{code}\nprint(repr({{h: h in sys.modules for h in {HEAVY!r} + ('numpy',)}}))"
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    return ast.literal_eval(result.stdout.strip().splitlines()[-1])
+
+
+def test_top_level_help_imports_no_command_module_and_no_numerics():
+    loaded = _modules_after("from terrafollow.cli.main import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass")
+    assert not any(loaded.values()), loaded        # not even numpy
+
+
+@pytest.mark.parametrize("command", [pytest.param(c, marks=_LINK_EAGER) if c in ("fly", "emulate") else c
+                                     for c in ("check", "dem", "demo", "emulate", "experiment", "fly", "profile",
+                                               "simulate", "tune")])
+def test_command_help_imports_no_heavy_library(command):
+    loaded = _modules_after(f"from terrafollow.cli.main import main\ntry:\n    main([{command!r}, '--help'])\n"
+                            "except SystemExit:\n    pass")
+    assert not any(loaded[h] for h in HEAVY), {h: v for h, v in loaded.items() if v}
+
+
+def test_command_table_matches_the_command_modules():
+    """cli/main.py's static table lists every command module, with the help the module registers."""
+    import pkgutil
+
+    import terrafollow.cli
+    from terrafollow.cli.main import COMMANDS
+
+    modules = {m.name for m in pkgutil.iter_modules(terrafollow.cli.__path__)
+               if not m.name.startswith("_") and m.name not in ("main", "common")}
+    assert set(COMMANDS) == modules, "add the new command module to COMMANDS in cli/main.py"
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    registered = {a.dest: a.help for a in sub._choices_actions}
+    assert registered == COMMANDS

@@ -319,3 +319,15 @@ def test_geographic_raster_off_the_globe_is_refused(tmp_path):
         dst.write(np.ones((3, 4), np.float32), 1)
     with pytest.raises(DEMOpenError, match=r"polar\.tif: cell centres reach latitude"):
         Terrain.open(path)
+
+
+def test_projected_coordinates_outside_the_projection_are_refused(tmp_path):
+    """A northing of 52 million km (a digit too many in a header) maps to some lat/lon that maps back elsewhere."""
+    path = tmp_path / "far.asc"
+    path.write_text("ncols 3\nnrows 2\nxllcorner 319370\nyllcorner 52242888227\ncellsize 90\nNODATA_value -9999\n"
+                    "1 2 3\n4 5 6\n")
+    with pytest.raises(DEMOpenError, match=r"far\.asc: the raster's area .* has no place on the globe"):
+        Terrain.open(path, crs=CRS)
+    path.write_text(path.read_text().replace("52242888227", "4110000"))
+    with Terrain.open(path, crs=CRS) as t:
+        assert 37.0 < t.bounds_wgs84[1] < 37.2

@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
 from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
-from terrafollow.mission import AltitudeFrame, Mission, load_mission
-from terrafollow.scenario import builtin_mission
-from terrafollow.terrain import Terrain
 from terrafollow.vehicle import VehicleParams
+
+if TYPE_CHECKING:
+    from terrafollow.mission import Mission
+    from terrafollow.terrain import Terrain
 
 DEFAULT_AGL_M = 40.0
 
@@ -73,6 +74,9 @@ def load_vehicle(path: Path | None) -> VehicleParams:
 
 def mission_from_args(args: argparse.Namespace, builtin_dem: bool) -> Mission:
     """The mission named by ``--mission``, or the built-in route when flying the built-in DEM."""
+    from terrafollow.mission import load_mission
+    from terrafollow.scenario import builtin_mission
+
     if args.mission:
         return load_mission(args.mission)
     if not builtin_dem:
@@ -82,8 +86,10 @@ def mission_from_args(args: argparse.Namespace, builtin_dem: bool) -> Mission:
 
 def target_agl_m(args: argparse.Namespace, mission: Mission) -> float:
     """``--agl`` if given, else the mission's own terrain-relative altitude when all its waypoints agree."""
+    from terrafollow.mission import AltitudeFrame
+
     if args.agl is not None:
-        if not (np.isfinite(args.agl) and args.agl > 0):
+        if not (math.isfinite(args.agl) and args.agl > 0):
             raise ConfigurationError(f"--agl must be a height > 0 m, got {args.agl!r}")
         return float(args.agl)
     terrain_alts = {w.alt_m for w in mission.waypoints if w.alt_frame is AltitudeFrame.TERRAIN and w.alt_m}

@@ -14,9 +14,13 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from terrafollow.errors import ConfigurationError
-from terrafollow.terrain import BUILTIN_NAME, Terrain, VerticalDatum, builtin_terrain
+from terrafollow.terrain.datum import VerticalDatum
+
+if TYPE_CHECKING:
+    from terrafollow.terrain import Terrain
 
 BUILTIN_WORD = "builtin"
 
@@ -37,6 +41,8 @@ def add_dem_arguments(parser: argparse.ArgumentParser, paths_option: bool = True
 def open_from_args(paths: Sequence[str] | None, dem_crs: str | None = None, vertical_datum: str | None = None,
                    smooth_m: float = 0.0) -> Terrain:
     """Open a terrain from command-line values; no paths or the single word 'builtin' -> the Jacksboro DEM."""
+    from terrafollow.terrain import BUILTIN_NAME, Terrain, builtin_terrain
+
     items = list(paths or [])
     if not items or items == [BUILTIN_WORD]:
         if dem_crs is not None:

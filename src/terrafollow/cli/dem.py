@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from terrafollow.cli.common import BUILTIN_WORD, add_dem_arguments, open_from_args
 from terrafollow.errors import ConfigurationError, TerrainError
-from terrafollow.terrain import DEMInfo, geoid_grid_available
-from terrafollow.terrain.datum import VerticalDatum
+from terrafollow.terrain.datum import VerticalDatum, geoid_grid_available
+
+if TYPE_CHECKING:
+    from terrafollow.terrain import DEMInfo
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

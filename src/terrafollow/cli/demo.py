@@ -11,15 +11,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from terrafollow.analysis.experiments import look_ahead_experiment, look_ahead_markdown
-from terrafollow.analysis.figures import save_flight_figures
-from terrafollow.analysis.metrics import flight_metrics, ground_contacts
-from terrafollow.analysis.summary import format_comparison, format_metrics
-from terrafollow.control import ControllerParams
-from terrafollow.scenario import BUILTIN_AGL_M, builtin_mission
-from terrafollow.sim.simulator import simulate
-from terrafollow.terrain import builtin_terrain
-
 DEMO_LOOK_AHEADS_M = (0.0, 4.0, 8.0, 12.0, 16.0, 20.0)
 
 
@@ -31,6 +22,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.experiments import look_ahead_experiment, look_ahead_markdown
+    from terrafollow.analysis.figures import save_flight_figures
+    from terrafollow.analysis.metrics import flight_metrics, ground_contacts
+    from terrafollow.analysis.summary import format_comparison, format_metrics
+    from terrafollow.control import ControllerParams
+    from terrafollow.scenario import BUILTIN_AGL_M, builtin_mission
+    from terrafollow.sim.simulator import simulate
+    from terrafollow.terrain import builtin_terrain
+
     mission = builtin_mission()
     params = ControllerParams(target_agl_m=BUILTIN_AGL_M)
     progress = sys.stderr.isatty()

@@ -14,15 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from terrafollow.analysis.experiments import (
-    adjustment_experiment,
-    adjustment_markdown,
-    look_ahead_experiment,
-    look_ahead_markdown,
-    write_rows_csv,
-)
-from terrafollow.analysis.figures import comparison_figure
-from terrafollow.analysis.metrics import ground_contacts
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
 
@@ -56,6 +47,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.experiments import (
+        adjustment_experiment,
+        adjustment_markdown,
+        look_ahead_experiment,
+        look_ahead_markdown,
+        write_rows_csv,
+    )
+    from terrafollow.analysis.figures import comparison_figure
+    from terrafollow.analysis.metrics import ground_contacts
+
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
     with terrain:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from terrafollow.analysis.profile import ground_profile, profile_figure
 from terrafollow.cli._options import add_mission_arguments, mission_from_args
 from terrafollow.cli.common import add_dem_arguments, open_dem, uses_builtin_dem
 from terrafollow.errors import ConfigurationError
@@ -32,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.profile import ground_profile, profile_figure
+
     if args.agl is not None and not (np.isfinite(args.agl) and args.agl > 0):
         raise ConfigurationError(f"--agl must be a height > 0 m, got {args.agl!r}")
     with open_dem(args) as terrain:

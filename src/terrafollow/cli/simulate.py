@@ -15,11 +15,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from terrafollow.analysis.figures import save_flight_figures
-from terrafollow.analysis.metrics import flight_metrics, ground_contacts
-from terrafollow.analysis.summary import format_comparison, format_metrics
 from terrafollow.cli._options import add_flight_arguments, open_flight
-from terrafollow.sim.simulator import simulate
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,6 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.figures import save_flight_figures
+    from terrafollow.analysis.metrics import flight_metrics, ground_contacts
+    from terrafollow.analysis.summary import format_comparison, format_metrics
+    from terrafollow.sim.simulator import simulate
+
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
     with terrain:

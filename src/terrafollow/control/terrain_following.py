@@ -37,14 +37,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.control.pd import PAPER_KD, PAPER_KP, PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S, VerticalPD
 from terrafollow.errors import ConfigurationError
-from terrafollow.geodesy import LocalFrame
+
+if TYPE_CHECKING:
+    from terrafollow.geodesy import LocalFrame
 
 GroundFunction = Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.bool_]]]
 """``ground(east_m (N,), north_m (N,)) -> (ground_m (N,), valid (N,))``, heights in the DEM datum."""

@@ -58,14 +58,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.analysis.profile import RouteSamples, datum_name, sample_route
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
-from terrafollow.geodesy import GEOD
-from terrafollow.mission import AltitudeFrame
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
+# PreflightLimits is read to build `terrafollow check --help`: the geodesy (PROJ), mission (pymavlink)
+# and profile (matplotlib) modules are imported where a check runs.
 if TYPE_CHECKING:
+    from terrafollow.analysis.profile import RouteSamples
     from terrafollow.control import ControllerParams
     from terrafollow.mission import Mission
 
@@ -237,6 +237,8 @@ class _Probe:
 
 def _leg_azimuths(s: RouteSamples, lat: NDArray[np.float64], lon: NDArray[np.float64]) -> NDArray[np.float64]:
     """Forward azimuth (deg) of the leg each sample lies on."""
+    from terrafollow.geodesy import GEOD
+
     legs = np.clip(s.leg_index, 0, max(len(lat) - 2, 0))
     if len(lat) < 2:
         return np.zeros_like(s.distance_m)
@@ -247,6 +249,8 @@ def _leg_azimuths(s: RouteSamples, lat: NDArray[np.float64], lon: NDArray[np.flo
 def _coverage_probes(s: RouteSamples, lat: NDArray[np.float64], lon: NDArray[np.float64], margin_m: float,
                      step_m: float) -> _Probe:
     """Route samples, sideways margin points, points past both ends and around each waypoint."""
+    from terrafollow.geodesy import GEOD
+
     k_all = np.arange(s.distance_m.size)
     az = _leg_azimuths(s, lat, lon)
     la, lo, idx, off, kind = [s.lat_deg], [s.lon_deg], [k_all], [np.zeros(k_all.size)], [np.zeros(k_all.size, int)]
@@ -352,6 +356,8 @@ def _ground_within(terrain, s: RouteSamples, ground: NDArray[np.float64], radius
     reads bilinear heights at its (GNSS-erroneous) position, so the conservative ground here is
     the highest of those within the GNSS error.
     """
+    from terrafollow.geodesy import GEOD
+
     if radius_m <= 0:
         return ground
     k = ground.size
@@ -377,6 +383,8 @@ def _share_m(mask: NDArray[np.bool_], d: NDArray[np.float64]) -> float:
 
 
 def _mission_altitudes(mission: Mission, limits: PreflightLimits) -> list[Finding]:
+    from terrafollow.mission import AltitudeFrame
+
     terrain_alts = [(i, w.alt_m) for i, w in enumerate(mission.waypoints)
                     if w.alt_frame is AltitudeFrame.TERRAIN and w.alt_m is not None]
     other = sorted({w.alt_frame.value for w in mission.waypoints
@@ -407,6 +415,8 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
     vertical accelerations of the stopping bound. Raises ``ConfigurationError`` for limits that
     cannot describe a flight; terrain errors other than missing coverage propagate.
     """
+    from terrafollow.analysis.profile import datum_name, sample_route
+
     vehicle = vehicle or VehicleParams()
     findings: list[Finding] = []
     n_wp = len(mission.waypoints)

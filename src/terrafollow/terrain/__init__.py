@@ -7,8 +7,30 @@ ESRI ASCII grids carry no CRS: ``Terrain.open("mdt05.asc", crs="EPSG:25830",
 vertical_datum="orthometric")``. Heights are never converted between vertical datums.
 """
 
-from terrafollow.terrain.builtin import BUILTIN_NAME, builtin_terrain
-from terrafollow.terrain.datum import VerticalDatum, geoid_grid_available
-from terrafollow.terrain.terrain import DEMInfo, Terrain
+from __future__ import annotations
 
-__all__ = ["BUILTIN_NAME", "DEMInfo", "Terrain", "VerticalDatum", "builtin_terrain", "geoid_grid_available"]
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from terrafollow.terrain.builtin import BUILTIN_NAME, builtin_terrain
+    from terrafollow.terrain.datum import VerticalDatum, geoid_grid_available
+    from terrafollow.terrain.terrain import DEMInfo, Terrain
+
+# Names are imported on first use (PEP 562), so that `terrafollow.terrain.datum` (a command line's
+# --vertical-datum choices) does not load rasterio, PROJ and matplotlib.
+_MODULE_OF = {"BUILTIN_NAME": "builtin", "builtin_terrain": "builtin", "VerticalDatum": "datum",
+              "geoid_grid_available": "datum", "DEMInfo": "terrain", "Terrain": "terrain"}
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import warnings
 from enum import Enum
-
-from pyproj import CRS
-from pyproj.transformer import TransformerGroup
+from typing import TYPE_CHECKING
 
 from terrafollow.errors import ConfigurationError
+
+if TYPE_CHECKING:
+    from pyproj import CRS
 
 
 class VerticalDatum(str, Enum):
@@ -68,6 +69,8 @@ def geoid_grid_available(datum: VerticalDatum) -> bool:
     source = _GEOID_CRS.get(datum)
     if source is None:
         return False
+    from pyproj.transformer import TransformerGroup
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # pyproj warns when the best operation's grid is missing
         group = TransformerGroup(source, "EPSG:4979", always_xy=True)

@@ -177,11 +177,17 @@ class Terrain:
         boxes = []
         for g, tr in zip(self._grids, self._from_wgs84):
             x0, y0, x1, y1 = g.hull_bounds()
+            on_globe = True
             if tr is None:
                 boxes.append((x0, y0, x1, y1))
             else:
-                boxes.append(Transformer.from_crs(g.crs, WGS84, always_xy=True).transform_bounds(x0, y0, x1, y1, densify_pts=21))
-            if not all(math.isfinite(v) for v in boxes[-1]) or not -90.0 <= boxes[-1][1] <= boxes[-1][3] <= 90.0:
+                to_wgs84 = Transformer.from_crs(g.crs, WGS84, always_xy=True)
+                boxes.append(to_wgs84.transform_bounds(x0, y0, x1, y1, densify_pts=21))
+                # coordinates far outside the projection's range map to some lat/lon that maps back elsewhere
+                cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+                bx, by = tr.transform(*to_wgs84.transform(cx, cy))
+                on_globe = math.hypot(bx - cx, by - cy) <= max(1.0, abs(x1 - x0) * 1e-6)
+            if not (on_globe and all(math.isfinite(v) for v in boxes[-1]) and -90.0 <= boxes[-1][1] <= boxes[-1][3] <= 90.0):
                 raise DEMOpenError(f"{_names(g.tiles)}: the raster's area ({x0:g}, {y0:g}, {x1:g}, {y1:g} in "
                                    f"{crs_label(g.crs)}) has no place on the globe (damaged georeferencing?)")
         return (min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes), max(b[3] for b in boxes))
