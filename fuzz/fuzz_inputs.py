@@ -406,6 +406,9 @@ def kml_documents(draw: st.DrawFn) -> bytes:
     placemark = st.tuples(st.text(max_size=4).map(_attr), st.lists(geometry, max_size=2)).map(
         lambda p: f"<Placemark><name>{p[0]}</name>{''.join(p[1])}</Placemark>")
     body = "".join(draw(st.lists(placemark, max_size=6)))
+    if draw(_percent(5)):                     # deep nesting: Placemarks in Placemarks, Folders in Folders
+        tag, depth = draw(st.sampled_from(["Placemark", "Folder", "MultiGeometry"])), draw(st.integers(1, 20_000))
+        body = f"<{tag}>" * depth + body + f"</{tag}>" * depth
     encoding = draw(st.sampled_from(["UTF-8", "UTF-Z", "utf-32", "ISO-8859-1", "", "latin-2", "UTF-16"]))
     decl = f'<?xml version="1.0" encoding="{encoding}"?>' if encoding else ""
     root = draw(st.sampled_from(['<kml xmlns="http://www.opengis.net/kml/2.2" xmlns:gx="http://www.google.com/kml/ext/2.2">',

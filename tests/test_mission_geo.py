@@ -415,3 +415,11 @@ def test_names_with_line_breaks_stay_on_the_error_line(tmp_path):
     with pytest.raises(MissionError) as info:
         load_mission(_write(tmp_path, "names.gpx", gpx))
     assert "\n" not in str(info.value) and "'r 1'" in str(info.value)
+
+
+def test_placemark_inside_a_placemark_is_refused(tmp_path):
+    """Nested Placemarks are not KML; read as before, one Point counted once per enclosing Placemark
+    (and the search was quadratic: 20 000 levels, a 460 kB file, took minutes)."""
+    body = "<Placemark><name>a</name><Placemark><Point><coordinates>-0.56,39.44</coordinates></Point></Placemark></Placemark>"
+    with pytest.raises(MissionError, match=r"nested\.kml: Placemark #2: a Placemark inside another Placemark"):
+        load_mission(_write(tmp_path, "nested.kml", _kml(body)))

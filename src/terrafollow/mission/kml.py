@@ -155,6 +155,23 @@ def _waypoints(geometry: ET.Element, path: str, label: str, single: bool) -> lis
     return waypoints
 
 
+def _placemarks(root: ET.Element, path: str) -> list[ET.Element]:
+    """Placemarks in document order; a Placemark inside another is an error (KML nests Features only
+    in a Document or Folder), which also keeps the per-Placemark searches below linear in the file size."""
+    found: list[ET.Element] = []
+    stack: list[tuple[ET.Element, bool]] = [(root, False)]
+    while stack:
+        element, inside = stack.pop()
+        is_placemark = _local(element.tag) == "Placemark"
+        if is_placemark:
+            if inside:
+                raise MissionError("a Placemark inside another Placemark; KML holds Placemarks in a Document or Folder",
+                                   path=path, location=f"Placemark #{len(found) + 1}")
+            found.append(element)
+        stack.extend((child, inside or is_placemark) for child in reversed(element))
+    return found
+
+
 def read_kml(data: bytes, path: str) -> Mission:
     """Read a KML or KMZ file's bytes (a zip is read as KMZ); see the module docstring."""
     is_kmz = data[:4] == b"PK\x03\x04"
@@ -164,7 +181,7 @@ def read_kml(data: bytes, path: str) -> Mission:
     if _local(root.tag) != "kml":
         raise MissionError(f"root element is <{_local(root.tag)}>, not <kml>", path=path)
 
-    placemarks = [e for e in root.iter() if _local(e.tag) == "Placemark"]
+    placemarks = _placemarks(root, path)
     labelled = []
     for k, placemark in enumerate(placemarks, start=1):
         name = one_line(_text(_child(placemark, "name")))
