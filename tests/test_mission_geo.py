@@ -389,10 +389,15 @@ def test_kmz_zip_bomb_is_refused_without_inflating_it_whole(tmp_path):
     assert peak < 150 << 20                              # stops at the 64 MiB limit: never holds the whole document
 
 
-def test_kmz_with_a_damaged_central_directory_is_a_mission_error(tmp_path):
+@pytest.mark.parametrize("damage", ["offset", "version"])
+def test_kmz_with_a_damaged_central_directory_is_a_mission_error(tmp_path, damage):
     data = bytearray(_zip_with("doc.kml", 1, _ROUTE.encode()))
-    eocd = data.rfind(b"PK\x05\x06")
-    data[eocd + 16:eocd + 20] = (0xFFFFFF00).to_bytes(4, "little")   # central directory offset past the end
+    if damage == "offset":                                            # central directory offset past the end
+        eocd = data.rfind(b"PK\x05\x06")
+        data[eocd + 16:eocd + 20] = (0xFFFFFF00).to_bytes(4, "little")
+    else:                                                             # "version needed to extract" 14.8
+        entry = data.rfind(b"PK\x01\x02")
+        data[entry + 6:entry + 8] = (148).to_bytes(2, "little")
     with pytest.raises(MissionError, match=r"cd\.kmz: (not a KMZ \(zip\) archive|cannot read .doc\.kml. from the KMZ archive)"):
         load_mission(_write(tmp_path, "cd.kmz", bytes(data)))
 

@@ -93,11 +93,17 @@ def _fromstring(data: bytes | str, path: str, what: str) -> ET.Element:
         raise MissionError(f"not well-formed XML, not a {what} file ({exc})", path=path, location=f"line {line}, column {column}") from None
 
 
+# what zipfile raises on damaged archives: its own errors, bad offsets and sizes (ValueError, EOFError),
+# unsupported versions or methods (NotImplementedError), encrypted entries (RuntimeError), bad streams
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, RuntimeError,
+               NotImplementedError, zlib.error, lzma.LZMAError)
+
+
 def _kmz_document(data: bytes, path: str) -> bytes:
     """The KML document of a KMZ; MissionError for a damaged archive or one inflating past MAX_DOCUMENT_BYTES."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError) as exc:  # damaged directory
+    except _ZIP_ERRORS as exc:  # a damaged directory, an unknown zip version
         raise MissionError(f"not a KMZ (zip) archive: {exc}", path=path) from None
     with archive:
         names = [n for n in archive.namelist() if n.lower().endswith(".kml")]
@@ -107,8 +113,7 @@ def _kmz_document(data: bytes, path: str) -> bytes:
         try:
             with archive.open(chosen) as member:
                 document = member.read(MAX_DOCUMENT_BYTES + 1)
-        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, RuntimeError, NotImplementedError,
-                zlib.error, lzma.LZMAError) as exc:
+        except _ZIP_ERRORS as exc:
             raise MissionError(f"cannot read {chosen!r} from the KMZ archive: {exc}", path=path) from None
         if len(document) > MAX_DOCUMENT_BYTES:
             raise MissionError(f"{chosen!r} in the KMZ archive inflates to more than {MAX_DOCUMENT_BYTES} bytes, "

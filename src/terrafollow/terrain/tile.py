@@ -282,7 +282,7 @@ def _check_georeferencing(dataset: Any, name: str) -> None:
 
 
 def _check_geographic_extent(tile: Tile, name: str) -> None:
-    """DEMOpenError if a geographic raster's cell centres are off the globe (latitude beyond +-90 degrees)."""
+    """DEMOpenError if a geographic raster's cell centres are off the globe (latitude beyond +-90, longitude beyond +-540 degrees)."""
     corners = [tile.transform @ (c, r) for r in (0.5, tile.height - 0.5) for c in (0.5, tile.width - 0.5)]
     lats = [abs(float(y)) for _, y in corners]
     lons = [abs(float(x)) for x, _ in corners]
