@@ -10,7 +10,7 @@ from affine import Affine
 from pyproj import Transformer
 
 from terrafollow.cli.main import main
-from terrafollow.errors import ConfigurationError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
+from terrafollow.errors import ConfigurationError, CRSError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.terrain import Terrain, VerticalDatum
 
@@ -331,3 +331,13 @@ def test_projected_coordinates_outside_the_projection_are_refused(tmp_path):
     path.write_text(path.read_text().replace("52242888227", "4110000"))
     with Terrain.open(path, crs=CRS) as t:
         assert 37.0 < t.bounds_wgs84[1] < 37.2
+
+
+def test_raster_on_another_celestial_body_is_a_crs_error_naming_the_file(tmp_path):
+    """PROJ relates no Mars (or damaged, off-Earth-sized) ellipsoid to WGS84: refused, not a ProjError traceback."""
+    path = tmp_path / "mars.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=4, height=3, count=1, dtype="float32",
+                       crs="+proj=longlat +a=3396190 +b=3376200 +no_defs", transform=_north_up(10.0, 20.0, 0.01, 0.01)) as dst:
+        dst.write(np.ones((3, 4), np.float32), 1)
+    with pytest.raises(CRSError, match=r"mars\.tif: PROJ cannot relate the CRS .*3396190 m\) to WGS84"):
+        Terrain.open(path)

@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pyproj import CRS, Transformer
+from pyproj.exceptions import ProjError
 
-from terrafollow.errors import ConfigurationError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
+from terrafollow.errors import ConfigurationError, CRSError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
 from terrafollow.geodesy import GEOD, WGS84, LocalFrame, check_lat_lon
 from terrafollow.terrain.cache import BlockCache
 from terrafollow.terrain.datum import VerticalDatum
@@ -75,6 +76,18 @@ def _names(tiles: Sequence[Tile]) -> str:
     return f"{tiles[0].name} and {len(tiles) - 1} other files"
 
 
+def _transformer(native: CRS, tiles: Sequence[Tile], to_wgs84: bool) -> Transformer:
+    """Transformer WGS84 -> ``native`` (or back), x/y order; CRSError naming the files when PROJ has
+    none (e.g. a damaged ellipsoid PROJ takes for another celestial body)."""
+    try:
+        return Transformer.from_crs(native, WGS84, always_xy=True) if to_wgs84 else \
+            Transformer.from_crs(WGS84, native, always_xy=True)
+    except ProjError as exc:
+        axis = native.ellipsoid.semi_major_metre if native.ellipsoid is not None else float("nan")
+        raise CRSError(f"{_names(tiles)}: PROJ cannot relate the CRS {crs_label(native)} (ellipsoid semi-major axis "
+                       f"{axis:.0f} m) to WGS84: {exc}") from None
+
+
 class Terrain:
     """DEM tiles as one terrain surface. Open with :meth:`open` or :func:`builtin_terrain`; a context manager."""
 
@@ -93,8 +106,7 @@ class Terrain:
             if not any(g.try_add(t) for g in grids):
                 grids.append(Grid(t))
         self._grids = grids
-        self._from_wgs84 = [None if g.is_wgs84_lonlat else Transformer.from_crs(WGS84, g.crs, always_xy=True)
-                            for g in grids]
+        self._from_wgs84 = [None if g.is_wgs84_lonlat else _transformer(g.crs, g.tiles, to_wgs84=False) for g in grids]
         self._scalar = list(zip(grids, self._from_wgs84))
         self._frame_tr: OrderedDict[tuple[float, float], list[Transformer]] = OrderedDict()
         self._info: tuple[DEMInfo, ...] | None = None
@@ -181,7 +193,7 @@ class Terrain:
             if tr is None:
                 boxes.append((x0, y0, x1, y1))
             else:
-                to_wgs84 = Transformer.from_crs(g.crs, WGS84, always_xy=True)
+                to_wgs84 = _transformer(g.crs, g.tiles, to_wgs84=True)
                 boxes.append(to_wgs84.transform_bounds(x0, y0, x1, y1, densify_pts=21))
                 # coordinates far outside the projection's range map to some lat/lon that maps back elsewhere
                 cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
