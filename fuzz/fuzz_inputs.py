@@ -53,6 +53,7 @@ SUFFIX = {"plan": ".plan", "wpl": ".waypoints", "kml": ".kml", "kmz": ".kmz", "g
 FILE_NAME = {"hgt": "N37W004.hgt"}
 MAX_RSS_GROWTH_BYTES = 1 << 30          # one input may not grow the worker's peak memory by more
 ADDRESS_SPACE_LIMIT_BYTES = 12 << 30    # a backstop so a runaway allocation cannot take the machine
+WORKER_CHUNK = 200                      # inputs per hypothesis run in a worker
 
 # -- seeds --------------------------------------------------------------------------------------
 
@@ -581,16 +582,11 @@ def peak_rss_bytes() -> int:
 def _worker(fmt: str, count: int, seed_value: int, work: Path, out: io.TextIOBase) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_SPACE_LIMIT_BYTES, ADDRESS_SPACE_LIMIT_BYTES))
     corpus = build_corpus(bomb_bytes=1 << 30 if fmt == "kmz" else 0)
+    inputs = strategy(fmt, corpus)
     path = work / FILE_NAME.get(fmt, f"input{SUFFIX[fmt]}")
     done = [0]
 
-    @seed(seed_value)
-    @settings(max_examples=count, database=None, deadline=None, phases=[Phase.generate], derandomize=False,
-              suppress_health_check=list(HealthCheck))
-    @given(strategy(fmt, corpus))
-    def run(data: bytes) -> None:
-        if done[0] >= count:
-            return
+    def one(data: bytes) -> None:
         path.write_bytes(data)
         before = peak_rss_bytes()
         print(f"BEGIN {done[0]}", file=out, flush=True)
@@ -603,7 +599,18 @@ def _worker(fmt: str, count: int, seed_value: int, work: Path, out: io.TextIOBas
         print("END " + json.dumps({"i": done[0], "s": round(elapsed, 4), "kind": kind, "problem": problem}), file=out, flush=True)
         done[0] += 1
 
-    run()
+    # Hypothesis keeps memory for the examples of a run (~one input each: 2.9 MB per SRTM tile), so
+    # the inputs come in runs of WORKER_CHUNK, each with its own seed, to keep the worker bounded.
+    for chunk in range(count):
+        if done[0] >= count:
+            break
+        start, n = done[0], min(WORKER_CHUNK, count - done[0])
+        run = seed(seed_value * 100_003 + chunk)(settings(
+            max_examples=n, database=None, deadline=None, phases=[Phase.generate],
+            suppress_health_check=list(HealthCheck))(given(inputs)(lambda data: one(data) if done[0] < start + n else None)))
+        run()
+        if done[0] == start:
+            raise SystemExit(f"{fmt}: hypothesis generated no input")
 
 
 # -- parent -------------------------------------------------------------------------------------
