@@ -236,13 +236,15 @@ class Tile:
         total = self.height * self.width
         voids = 0
         lo, hi = math.inf, -math.inf
-        step = max(1, (1 << 20) // self.width)  # about 1 M cells per read
-        for r0 in range(0, self.height, step):
-            arr = self._read(r0, 0, min(step, self.height - r0), self.width)
-            finite = np.isfinite(arr)
-            voids += int(arr.size - np.count_nonzero(finite))
-            if finite.any():
-                lo, hi = min(lo, float(np.nanmin(arr))), max(hi, float(np.nanmax(arr)))
+        cols = min(self.width, 1 << 20)          # at most about 1 M cells per read, however wide the raster
+        rows = max(1, (1 << 20) // cols)
+        for r0 in range(0, self.height, rows):
+            for c0 in range(0, self.width, cols):
+                arr = self._read(r0, c0, min(rows, self.height - r0), min(cols, self.width - c0))
+                finite = np.isfinite(arr)
+                voids += int(arr.size - np.count_nonzero(finite))
+                if finite.any():
+                    lo, hi = min(lo, float(np.nanmin(arr))), max(hi, float(np.nanmax(arr)))
         if voids == total:
             return 1.0, None, None
         return voids / total, lo, hi
@@ -280,7 +282,7 @@ def _check_georeferencing(dataset: Any, name: str) -> None:
 
 
 def _check_geographic_extent(tile: Tile, name: str) -> None:
-    """DEMOpenError if a geographic raster's cell centres are off the globe (latitude beyond +-90 degrees)."""
+    """DEMOpenError if a geographic raster's cell centres are off the globe (latitude beyond +-90, longitude beyond +-540 degrees)."""
     corners = [tile.transform @ (c, r) for r in (0.5, tile.height - 0.5) for c in (0.5, tile.width - 0.5)]
     lats = [abs(float(y)) for _, y in corners]
     lons = [abs(float(x)) for x, _ in corners]
