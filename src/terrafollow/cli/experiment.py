@@ -81,8 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = q.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, metavar="DIR",
                      help="shared data folder: its missions and the tuning routes of `tune auto --data DIR`")
-    src.add_argument("--dem", nargs="+", metavar="PATH", help="one DEM (tiles of one mosaic) under every --mission")
-    q.add_argument("--mission", nargs="+", default=[], metavar="PATH", help="mission files over --dem")
+    src.add_argument("--dem", nargs="+", action="extend", metavar="PATH", help="one DEM (tiles of one mosaic) under every --mission")
+    q.add_argument("--mission", nargs="+", action="extend", default=[], metavar="PATH", help="mission files over --dem")
     q.add_argument("--agl", type=float, default=40.0, metavar="M", help="wanted height above ground (%(default)s m)")
     q.add_argument("--per-dem", type=int, default=2, help="with --data: tuning routes per DEM (%(default)s, as tune auto)")
     q.add_argument("--leg", type=float, default=500.0, metavar="M", help="with --data: tuning route legs (%(default)s)")
