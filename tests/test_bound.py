@@ -56,7 +56,7 @@ def test_pareto_front_trades_error_for_time():
     rms = [f.rms_m for f in front]
     assert times == sorted(times)
     assert all(a >= b - 1e-3 for a, b in zip(rms, rms[1:]))
-    assert front[-1].max_abs_m <= 0.25 + 1e-3
+    assert front[-1].rms_m <= 0.25
 
 
 @pytest.mark.shared_data

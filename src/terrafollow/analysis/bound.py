@@ -209,8 +209,8 @@ def _initial_guess(opti, problem: BoundProblem, warm: BoundSolution | None, h, w
 
 
 def pareto_front(problem: BoundProblem, points: int = 6, *, zero_error_m: float = 0.25) -> tuple[BoundSolution, ...]:
-    """Optimal flights for ``points`` time budgets from the shortest possible flight to the shortest one
-    whose |AGL error| stays within ``zero_error_m`` (the end of the trade-off), shortest first."""
+    """Least-error flights for ``points`` time budgets from the shortest possible flight to the shortest one
+    whose |AGL error| can stay within ``zero_error_m`` (the end of the trade-off), shortest first."""
     if points < 2:
         raise ConfigurationError(f"a Pareto front needs >= 2 points, got {points}")
     t_min = problem.min_time_s()
@@ -218,11 +218,11 @@ def pareto_front(problem: BoundProblem, points: int = 6, *, zero_error_m: float 
     t_max = max(exact.flight_time_s, t_min * 1.001)
     budgets = t_min + (t_max - t_min) * np.linspace(0.0, 1.0, points)[:-1] ** 1.5
     front: list[BoundSolution] = []
-    warm = None
+    warm = exact
     for budget in budgets[::-1]:
-        warm = solve_bound(problem, float(budget) * (1.0 + 1e-6), warm=warm or exact)
+        warm = solve_bound(problem, float(budget) * (1.0 + 1e-6), warm=warm)
         front.append(warm)
-    return tuple(front[::-1]) + (exact,)
+    return tuple(front[::-1]) + (solve_bound(problem, t_max * (1.0 + 1e-6), warm=exact),)
 
 
 def rms_at_time(front: tuple[BoundSolution, ...], flight_time_s: float) -> float:
