@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     metrics = flight_metrics(result.log, agl, args.ceiling)
     report = {"mission": mission.path, "target_agl_m": agl, "completed": result.completed,
               "mode": "auto" if args.auto is not None else "terrain-following",
-              "controller": None if args.auto is not None else asdict(params), "vehicle": asdict(vehicle),
+              "controller": None if args.auto is not None else {"name": params.name, **asdict(params)},
+              "vehicle": asdict(vehicle),
               "metrics": asdict(metrics), "dem": dem.to_json(), "datum": datum, "ceiling_agl_m": args.ceiling,
               "software": f"terrafollow {__version__}"}
     print(f"mission {mission.path}: {len(mission.waypoints)} waypoints, {mission.length_m:.0f} m; "
