@@ -79,7 +79,8 @@ def test_top_level_help_imports_no_command_module_and_no_numerics():
 
 @pytest.mark.parametrize("command", [pytest.param(c, marks=_LINK_EAGER) if c in ("fly", "emulate") else c
                                      for c in ("check", "dem", "demo", "emulate", "experiment", "fly", "profile",
-                                               "simulate", "tune")])
+                                               "simulate", "tune", "plan", "replay", "report", "export-track",
+                                               "serve-terrain")])
 def test_command_help_imports_no_heavy_library(command):
     loaded = _modules_after(f"from terrafollow.cli.main import main\ntry:\n    main([{command!r}, '--help'])\n"
                             "except SystemExit:\n    pass")
@@ -95,7 +96,7 @@ def test_command_table_matches_the_command_modules():
 
     modules = {m.name for m in pkgutil.iter_modules(terrafollow.cli.__path__)
                if not m.name.startswith("_") and m.name not in ("main", "common")}
-    assert set(COMMANDS) == modules, "add the new command module to COMMANDS in cli/main.py"
+    assert {c.replace("-", "_") for c in COMMANDS} == modules, "add the new command module to COMMANDS in cli/main.py"
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     registered = {a.dest: a.help for a in sub._choices_actions}

@@ -22,7 +22,6 @@ import numpy as np
 
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
-from terrafollow.sim.simulator import simulate
 
 
 def _distances(text: str) -> np.ndarray:
@@ -66,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.sim.simulator import simulate
     from terrafollow.analysis.experiments import (
         adjustment_experiment,
         adjustment_markdown,

@@ -20,15 +20,21 @@ from terrafollow.errors import TerrafollowError
 
 EXIT_INPUT_ERROR = 2
 
-# command -> the help its module registers (tests/test_cli_inputs.py checks they agree)
+# command -> the help its module (terrafollow.cli.<command with - as _>) registers; tests/test_cli_inputs.py
+# checks they agree
 COMMANDS: dict[str, str] = {
     "check": "pre-flight verdict: coverage, voids, climb rates, ceiling, speed",
     "dem": "inspect DEM files",
     "demo": "fly the built-in scenario (Jacksboro DEM) and write its figures",
     "emulate": "run a MAVLink vehicle emulator (ArduCopter GUIDED subset) to try `fly`",
     "experiment": "reproduce the paper's tables (look-ahead sweep, with/without adjustment)",
+    "export-track": "write the flown 3-D track as KML, GPX or CZML (per-point AGL)",
     "fly": "fly a mission on ArduCopter over MAVLink (companion computer)",
+    "plan": "terrain-adjusted AUTO mission (.plan, .waypoints, .kml, .csv)",
     "profile": "ground profile along a mission's route (CSV + PNG)",
+    "replay": "replay a real flight's setpoints on the vehicle model; --closed-loop re-flies it",
+    "report": "offline HTML report of simulated or flown runs (map, profiles, metrics)",
+    "serve-terrain": "answer ArduPilot's TERRAIN_REQUESTs from the DEM (native terrain following)",
     "simulate": "fly a mission over a DEM in simulation (log, metrics, figures)",
     "tune": "step response, gain search, mission sweeps, auto-tuning, identification",
 }
@@ -48,7 +54,7 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, help_ in COMMANDS.items():
         if name in full:
-            importlib.import_module(f"terrafollow.cli.{name}").register(sub)
+            importlib.import_module(f"terrafollow.cli.{name.replace('-', '_')}").register(sub)
         else:
             sub.add_parser(name, help=help_, add_help=False)
     return parser

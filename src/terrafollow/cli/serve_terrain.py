@@ -35,16 +35,13 @@ def _latlon(text: str) -> tuple[float, float]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from terrafollow.link.terrain_service import TerrainServiceConfig
-
-    d = TerrainServiceConfig()
     p = sub.add_parser("serve-terrain", help="answer ArduPilot's TERRAIN_REQUESTs from the DEM (native terrain following)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", required=True, metavar="URL",
                    help="pymavlink connection: /dev/ttyUSB0,57600 | udpin:0.0.0.0:14550 | tcp:127.0.0.1:5760")
     add_dem_arguments(p)
-    p.add_argument("--budget", type=float, default=d.budget_bytes_per_s, metavar="BYTES_PER_S",
-                   help="link bytes per second for TERRAIN_DATA (%(default)g: half of 57600 baud 8N1)")
+    p.add_argument("--budget", type=float, metavar="BYTES_PER_S",
+                   help="link bytes per second for TERRAIN_DATA (default: half of 57600 baud 8N1, 2880)")
     p.add_argument("--check", action="append", default=[], metavar="LAT,LON", type=_latlon,
                    help="once the autopilot reports nothing pending, send TERRAIN_CHECK here and compare its height with the DEM")
     p.add_argument("--until-loaded", action="store_true",
@@ -62,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise ConfigurationError(f"--duration must be > 0 s, got {args.duration!r}")
-    config = TerrainServiceConfig(budget_bytes_per_s=args.budget)
+    config = TerrainServiceConfig() if args.budget is None else TerrainServiceConfig(budget_bytes_per_s=args.budget)
     start = time.monotonic()
 
     def log(text: str) -> None:
