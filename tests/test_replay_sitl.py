@@ -179,3 +179,18 @@ def test_replay_refuses_bad_logs_naming_them(tmp_path, capsys):
     junk.write_bytes(b"\x00\x01not a tlog" * 50)
     assert main(["replay", str(junk)]) == 2
     assert "junk.tlog" in capsys.readouterr().err
+
+
+@pytest.mark.shared_data
+def test_recorded_climb_rate_lag_is_bounded_by_the_model():
+    """The real climb rate trails the position controller's target by ~0.12 s (PSCD TVD -> VD); the
+    model's acceleration-loop lag, which `check` uses, is that or a little more."""
+    from terrafollow.replay import read_dataflash
+
+    d = read_dataflash(shared_file("sitl", "mulhacen_paper_L4", "autopilot"))["PSCD"]
+    t, target, actual = d["TimeUS"] * 1e-6, -d["TVD"], -d["VD"]
+    lags = np.arange(0.0, 0.4, 0.01)
+    rms = [np.sqrt(np.mean((actual - np.interp(t - lag, t, target)) ** 2)) for lag in lags]
+    recorded = float(lags[int(np.argmin(rms))])
+    assert 0.08 <= recorded <= 0.16
+    assert recorded <= PROFILES["arducopter"].vertical_response_lag_s <= recorded + 0.08

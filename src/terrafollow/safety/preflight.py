@@ -334,13 +334,15 @@ class _Reaction:
 def _reaction(speed_mps: float, v_limit_mps: float, limits: PreflightLimits, vehicle: VehicleParams) -> _Reaction:
     """Brake from ``speed_mps`` (jerk-limited WPNAV_ACCEL) while accelerating vertically to ``v_limit_mps``."""
     a_h = vehicle.wpnav_accel_mps2
-    dead_h = limits.period_s + vehicle.atc_input_tc_s + a_h / (2.0 * vehicle.psc_jerk_xy_mps3)
+    dead_h = (limits.period_s + vehicle.command_latency_s + vehicle.atc_input_tc_s
+              + a_h / (2.0 * vehicle.psc_jerk_xy_mps3))
     t_stop = dead_h + speed_mps / a_h
     t = np.linspace(0.0, t_stop, max(int(math.ceil(t_stop / 0.05)), 2) + 1)
     u = np.clip(t - dead_h, 0.0, None)
     x = speed_mps * np.minimum(t, dead_h) + speed_mps * u - 0.5 * a_h * u**2
     a_v = vehicle.wpnav_accel_z_mps2
-    dead_v = limits.period_s + vehicle.thrust_time_constant_s + a_v / (2.0 * vehicle.psc_jerk_z_mps3)
+    dead_v = (limits.period_s + vehicle.command_latency_s + vehicle.vertical_response_lag_s
+              + a_v / (2.0 * vehicle.psc_jerk_z_mps3))
     w = np.clip(t - dead_v, 0.0, None)
     t_ramp = v_limit_mps / a_v
     z = np.where(w < t_ramp, 0.5 * a_v * w**2, 0.5 * a_v * t_ramp**2 + v_limit_mps * (w - t_ramp))
