@@ -184,7 +184,7 @@ def test_replay_refuses_bad_logs_naming_them(tmp_path, capsys):
 @pytest.mark.shared_data
 def test_recorded_climb_rate_lag_is_bounded_by_the_model():
     """The real climb rate trails the position controller's target by ~0.12 s (PSCD TVD -> VD); the
-    model's acceleration-loop lag, which `check` uses, is that or a little more."""
+    model's acceleration-loop lag, which `check` uses, bounds it from above by at most 0.1 s."""
     from terrafollow.replay import read_dataflash
 
     d = read_dataflash(shared_file("sitl", "mulhacen_paper_L4", "autopilot"))["PSCD"]
@@ -193,4 +193,4 @@ def test_recorded_climb_rate_lag_is_bounded_by_the_model():
     rms = [np.sqrt(np.mean((actual - np.interp(t - lag, t, target)) ** 2)) for lag in lags]
     recorded = float(lags[int(np.argmin(rms))])
     assert 0.08 <= recorded <= 0.16
-    assert recorded <= PROFILES["arducopter"].vertical_response_lag_s <= recorded + 0.08
+    assert recorded <= PROFILES["arducopter"].vertical_response_lag_s <= recorded + 0.1

@@ -121,17 +121,17 @@ class VehicleParams:
 
     @property
     def vertical_response_lag_s(self) -> float:
-        """How long the climb rate trails its target, s: motor lag plus the acceleration loop's share.
+        """How long the climb rate trails its target, s (an upper bound).
 
         Answering K / (1 + K) of a change at once (K = 0.1 PSC_ACCZ_P g / MOT_THST_HOVER), the
-        velocity loop (PSC_VELZ_P) leaves the rest as a lag of about 1 / (K PSC_VELZ_P): 0.16 s for
-        ArduCopter's defaults, an upper bound of the 0.12 s the SITL recordings show (the integrator
-        recovers part of it).
+        velocity loop (PSC_VELZ_P) leaves the rest as a lag of about 1 / (K PSC_VELZ_P), plus the motor
+        lag shortened by the loop to tau / (1 + K): 0.18 s for ArduCopter's defaults, against the
+        0.12 s the SITL recordings show (the integrator recovers part of it).
         """
         if self.psc_accz_p <= 0:
             return self.thrust_time_constant_s
         k = 0.1 * self.psc_accz_p * GRAVITY_MPS2 / self.mot_thst_hover
-        return self.thrust_time_constant_s + 1.0 / (k * self.psc_velz_p)
+        return self.thrust_time_constant_s / (1.0 + k) + 1.0 / (k * self.psc_velz_p)
 
     def __post_init__(self) -> None:
         for f in fields(self):
