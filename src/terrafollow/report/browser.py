@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -113,14 +115,14 @@ def render(html_path: str | Path, *, width: int = 1400, height: int = 900, scale
     if exe is None:
         raise ConfigurationError("no Chromium found on PATH (Debian: apt-get install chromium)")
     url = Path(html_path).resolve().as_uri()
-    with tempfile.TemporaryDirectory(prefix="terrafollow-chromium-") as profile:
+    with tempfile.TemporaryDirectory(prefix="terrafollow-chromium-", ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen(
             [exe, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--hide-scrollbars",
              "--remote-debugging-port=0", "--remote-allow-origins=*", f"--user-data-dir={profile}",
              "--no-first-run", "--no-default-browser-check", "--disable-background-networking",
              "--disable-component-update", "--disable-sync", "--disable-extensions", "--mute-audio",
              "--proxy-server=127.0.0.1:9", "--host-resolver-rules=MAP * ~NOTFOUND", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             tools = _DevTools(_devtools_url(Path(profile), proc, timeout_s), timeout_s)
             try:
@@ -128,12 +130,21 @@ def render(html_path: str | Path, *, width: int = 1400, height: int = 900, scale
             finally:
                 tools.close()
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """End the Chromium started here and its helper processes (its own process group)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=10)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _load(tools: _DevTools, url: str, width: int, height: int, scale: float, expression: str | None,

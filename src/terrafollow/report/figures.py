@@ -45,8 +45,8 @@ ENVELOPE = "#c0392b"
 CAUSE_COLOURS = {STOP_RULE: "#e39b2d", TURN: "#6c5ce7", FINAL_APPROACH: "#00a8a8", ACCELERATING: "#9aa5b1",
                  START: "#9aa5b1"}
 LIMIT_COLOUR = "#c0392b"
-MAX_POINTS = 3000  # per trace; an 18 000-row log keeps its envelope (see decimate)
-MAP_DOTS = 1000    # coloured markers along the track
+MAX_POINTS = 2500  # per trace; an 18 000-row log keeps its envelope (see decimate)
+MAP_DOTS = 600     # coloured markers along the track
 FONT = dict(family="system-ui, -apple-system, 'Segoe UI', Roboto, Helvetica, Arial, sans-serif", size=13, color="#1d2733")
 
 
