@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from terrafollow.analysis.metrics import LEGAL_CEILING_AGL_M, FlightMetrics, flight_metrics
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.mission import Mission, load_mission
+from terrafollow.scenario import BUILTIN_MISSION_PATH, builtin_mission
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
 from terrafollow.terrain import BUILTIN_NAME, Terrain, builtin_terrain
 
@@ -37,6 +38,9 @@ class DemSpec:
     crs: str | None = None
     vertical_datum: str | None = None
     smoothing_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "paths", tuple(str(p) for p in self.paths))  # from JSON: a list
 
     @classmethod
     def of(cls, terrain: Terrain, crs: str | None = None, vertical_datum: str | None = None) -> DemSpec:
@@ -182,7 +186,9 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
             notes.append(f"{name} {value} given for the report replaces the run's own {recorded}")
         return value
 
-    if mission is None and meta.get("mission"):
+    if mission is None and meta.get("mission") == BUILTIN_MISSION_PATH:
+        mission = builtin_mission()
+    elif mission is None and meta.get("mission"):
         found = _resolve(str(meta["mission"]), folder)
         if found is None:
             notes.append(f"mission file {meta['mission']} recorded by the run is not found")
