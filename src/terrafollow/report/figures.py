@@ -47,7 +47,16 @@ CAUSE_COLOURS = {STOP_RULE: "#e39b2d", TURN: "#6c5ce7", FINAL_APPROACH: "#00a8a8
 LIMIT_COLOUR = "#c0392b"
 MAX_POINTS = 2500  # per trace; an 18 000-row log keeps its envelope (see decimate)
 MAP_DOTS = 600     # coloured markers along the track
+COMMAND_MEAN_ROWS = 10  # 2 s at 5 Hz
 FONT = dict(family="system-ui, -apple-system, 'Segoe UI', Roboto, Helvetica, Arial, sans-serif", size=13, color="#1d2733")
+
+
+def _mean(a: NDArray[np.float64], rows: int) -> NDArray[np.float64]:
+    """Centred running mean over ``rows`` rows: the stop rule toggles the command every period, and
+    drawn row by row that is a solid band; its mean is what the vehicle follows."""
+    kernel = np.ones(rows) / rows
+    padded = np.pad(np.asarray(a, float), (rows // 2, rows - 1 - rows // 2), mode="edge")
+    return np.convolve(padded, kernel, mode="valid")
 
 
 def run_colour(k: int) -> str:
@@ -127,7 +136,7 @@ def _r(a, decimals: int = 3) -> NDArray[np.float32]:
 
 def _layout(fig: go.Figure, height: int, **kw) -> go.Figure:
     fig.update_layout(template="plotly_white", height=height, font=FONT, hoverlabel=dict(font_size=12),
-                      margin=dict(l=64, r=24, t=56, b=48),
+                      margin=kw.pop("margin", dict(l=64, r=24, t=56, b=48)),
                       legend=dict(orientation="h", yanchor="bottom", y=1.01, xanchor="left", x=0, font_size=12), **kw)
     return fig
 
@@ -188,7 +197,8 @@ def map_figure(views: list[RunView], shade: Hillshade | None, route_lat_lon: tup
             span = max(PAPER_BAND_M, float(np.percentile(np.abs(v.agl_error_m), 99)))
             fig.add_trace(go.Scatter(
                 x=_r(e[dots] / 1000.0, 5), y=_r(n[dots] / 1000.0, 5), mode="markers", name="AGL error (colour)",
-                marker=dict(size=6, color=_r(v.agl_error_m[dots], 2), colorscale="RdBu_r", cmin=-span, cmax=span,
+                marker=dict(size=7, color=_r(v.agl_error_m[dots], 2), colorscale="RdBu_r", cmin=-span, cmax=span,
+                            line=dict(color="rgba(29,39,51,0.5)", width=0.6),
                             colorbar=dict(title=dict(text="AGL error (m)", side="right"), thickness=12, len=0.6)),
                 hoverinfo="skip"))
         _map_marker(fig, v, v.min_agl_row, "triangle-down", "#b3001b",
@@ -249,7 +259,7 @@ def profile_figure(views: list[RunView], datum: str, limits: CommandLimits = Com
         k = keep if v is base else display_rows([v.log.alt_m, v.log.reference_m], MAX_POINTS)
         xv = _r(v.distance_km[k], 4)
         fig.add_trace(go.Scatter(x=xv, y=_r(v.log.reference_m[k], 2), mode="lines", name=f"{v.name}: reference "
-                                 f"(ground {_look_ahead_text(v.run)} ahead + {v.run.target_agl_m:g} m)",
+                                 f"({_reference_ground(v.run)} + {v.run.target_agl_m:g} m)",
                                  line=dict(color=v.colour, width=1, dash="dash"), opacity=0.6,
                                  hovertemplate="reference %{y:.1f} m<extra></extra>"))
         fig.add_trace(go.Scatter(x=xv, y=_r(v.log.alt_m[k], 2), mode="lines", name=f"{v.name}: altitude",
@@ -268,9 +278,9 @@ def profile_figure(views: list[RunView], datum: str, limits: CommandLimits = Com
     return _layout(fig, 500, hovermode="x unified")
 
 
-def _look_ahead_text(run: Run) -> str:
+def _reference_ground(run: Run) -> str:
     la = run.controller.get("look_ahead_m")
-    return f"{la:g} m" if isinstance(la, (int, float)) else "look-ahead"
+    return f"ground {la:g} m ahead" if isinstance(la, (int, float)) else "ground at the look-ahead point"
 
 
 def error_figure(views: list[RunView], band_m: float = PAPER_BAND_M) -> go.Figure:
@@ -325,6 +335,7 @@ def speed_figure(views: list[RunView]) -> go.Figure:
     """Commanded and actual vertical and horizontal speed, with the stretches flown slowly shaded by cause."""
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.07,
                         subplot_titles=("vertical speed (up +)", "horizontal speed"))
+    fig.update_annotations(font_size=12)  # the subplot titles
     for v in views:
         lg = v.log
         speed, cmd = v.speeds
@@ -332,10 +343,12 @@ def speed_figure(views: list[RunView]) -> go.Figure:
         x = _r(v.distance_km[keep], 4)
         t = _r(lg.t_s[keep], 1)
         for row, actual, command, what in ((1, lg.v_up_mps, lg.v_cmd_up_mps, "vertical"), (2, speed, cmd, "horizontal")):
-            fig.add_trace(go.Scatter(x=x, y=_r(command[keep], 3), mode="lines", name=f"{v.name}: commanded",
+            fig.add_trace(go.Scatter(x=x, y=_r(_mean(command, COMMAND_MEAN_ROWS)[keep], 3), mode="lines",
+                                     name=f"{v.name}: commanded ({COMMAND_MEAN_ROWS * 0.2:g} s mean)",
                                      legendgroup=f"{v.index}cmd", showlegend=row == 1,
-                                     line=dict(color=v.colour, width=0.8), opacity=0.45, customdata=t,
-                                     hovertemplate=f"commanded {what} %{{y:.2f}} m/s, t %{{customdata:.1f}} s<extra>{v.name}</extra>"),
+                                     line=dict(color=v.colour, width=1.2, dash="dot"), opacity=0.8, customdata=t,
+                                     hovertemplate=f"commanded {what} (mean) %{{y:.2f}} m/s, t %{{customdata:.1f}} s"
+                                                   f"<extra>{v.name}</extra>"),
                           row=row, col=1)
             fig.add_trace(go.Scatter(x=x, y=_r(actual[keep], 3), mode="lines", name=f"{v.name}: actual",
                                      legendgroup=f"{v.index}act", showlegend=row == 1,
@@ -365,4 +378,6 @@ def speed_figure(views: list[RunView]) -> go.Figure:
     fig.update_xaxes(title_text="distance flown (km)", row=2, col=1)
     fig.update_yaxes(title_text="m/s", row=1, col=1)
     fig.update_yaxes(title_text="m/s", rangemode="tozero", row=2, col=1)
-    return _layout(fig, 620, hovermode="closest")
+    fig = _layout(fig, 640, hovermode="closest", margin=dict(l=64, r=24, t=84, b=48))
+    fig.update_layout(legend_y=1.07)
+    return fig
