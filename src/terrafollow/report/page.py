@@ -50,9 +50,13 @@ def _esc(value: Any) -> str:
     return html.escape(str(value), quote=True)
 
 
+def _script_safe(text: str) -> str:
+    """JSON text safe inside a <script> element: no '</' can close it."""
+    return text.replace("</", "<\\/")
+
+
 def _json_script(obj: Any) -> str:
-    """JSON safe inside a <script> element (no '</' can close it)."""
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    return _script_safe(json.dumps(obj, separators=(",", ":"), allow_nan=False))
 
 
 def _frame(runs: Sequence[Run]) -> LocalFrame:
@@ -82,10 +86,10 @@ def _map_extent(views: Sequence[RunView], route: tuple[np.ndarray, np.ndarray] |
 
 
 def _figure_block(fig_id: str, fig, caption: str = "") -> str:
-    spec = json.loads(pio.to_json(fig, validate=False))
+    spec = _script_safe(pio.to_json(fig, validate=False, pretty=False))  # strict JSON: NaN written as null
     cap = f'<p class="caption">{caption}</p>' if caption else ""
     return (f'<div class="figure" id="{fig_id}"></div>\n'
-            f'<script type="application/json" id="{fig_id}-json">{_json_script(spec)}</script>\n{cap}')
+            f'<script type="application/json" id="{fig_id}-json">{spec}</script>\n{cap}')
 
 
 def _table(head: Sequence[str], rows: Sequence[Sequence[Any]], cls: str = "") -> str:
