@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import html
 import json
 import re
 import xml.etree.ElementTree as ET
@@ -190,3 +191,26 @@ def test_export_track_cli_writes_next_to_the_log(builtin_run, capsys):
     with pytest.raises(SystemExit) as exc:  # a time without a zone is ambiguous: refused, not guessed
         main(["export-track", str(builtin_run), "--start", "2025-07-14T10:30:00"])
     assert exc.value.code == 2 and "time zone" in capsys.readouterr().err
+
+
+def test_the_report_lists_the_missions_skipped_items(tmp_path):
+    wpl = tmp_path / "ridge.waypoints"
+    rows = ["QGC WPL 110", "0\t1\t0\t16\t0\t0\t0\t0\t36.50792\t-84.20958\t0\t1",
+            "1\t0\t3\t16\t0\t0\t0\t0\t36.50792\t-84.20958\t40\t1",
+            "2\t0\t3\t206\t20\t0\t1\t0\t0\t0\t0\t1",  # DO_SET_CAM_TRIGG_DIST: no waypoint
+            "3\t0\t3\t16\t0\t0\t0\t0\t36.52042\t-84.23458\t40\t1",
+            "4\t0\t3\t20\t0\t0\t0\t0\t0\t0\t0\t1"]  # RTL
+    wpl.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "run"
+    assert main(["simulate", "--mission", str(wpl), "--agl", "40", "--no-figures", "--out", str(out)]) in (0, 1)
+    run = load_run(out)
+    assert len(run.mission.skipped) >= 2
+    text = (out / "report.html").read_text()
+    for source, reason in run.mission.skipped:
+        assert f"<td>{html.escape(source)}</td><td>{html.escape(reason, quote=True)}</td>" in text
+
+
+def test_experiment_adjustment_reports_both_flights(tmp_path):
+    assert main(["experiment", "adjustment", "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "report.html").read_text()
+    assert "<th>without adjustment − with adjustment</th>" in text
