@@ -258,8 +258,8 @@ def profile_figure(views: list[RunView], datum: str, limits: CommandLimits = Com
     for v in views:
         k = keep if v is base else display_rows([v.log.alt_m, v.log.reference_m], MAX_POINTS)
         xv = _r(v.distance_km[k], 4)
-        fig.add_trace(go.Scatter(x=xv, y=_r(v.log.reference_m[k], 2), mode="lines", name=f"{v.name}: reference "
-                                 f"({_reference_ground(v.run)} + {v.run.target_agl_m:g} m)",
+        fig.add_trace(go.Scatter(x=xv, y=_r(v.log.reference_m[k], 2), mode="lines",
+                                 name=f"{v.name}: reference ({_reference_text(v.run)})",
                                  line=dict(color=v.colour, width=1, dash="dash"), opacity=0.6,
                                  hovertemplate="reference %{y:.1f} m<extra></extra>"))
         fig.add_trace(go.Scatter(x=xv, y=_r(v.log.alt_m[k], 2), mode="lines", name=f"{v.name}: altitude",
@@ -278,9 +278,13 @@ def profile_figure(views: list[RunView], datum: str, limits: CommandLimits = Com
     return _layout(fig, 500, hovermode="x unified")
 
 
-def _reference_ground(run: Run) -> str:
+def _reference_text(run: Run) -> str:
+    """What the run's ``reference_m`` is."""
+    if run.mode == "auto":
+        return "the plan's altitude, AUTO's target"
     la = run.controller.get("look_ahead_m")
-    return f"ground {la:g} m ahead" if isinstance(la, (int, float)) else "ground at the look-ahead point"
+    ahead = f"{la:g} m ahead" if isinstance(la, (int, float)) else "at the look-ahead point"
+    return f"ground {ahead} + {run.target_agl_m:g} m"
 
 
 def error_figure(views: list[RunView], band_m: float = PAPER_BAND_M) -> go.Figure:

@@ -66,6 +66,8 @@ class Run:
 
     ``extra``: the flown log's link columns as text (state, mode, limit, ...), each of shape (T,).
     ``controller``/``vehicle``: parameters as recorded (empty when the log does not record them).
+    ``mode``: "terrain-following" (real-time controller; ``reference_m`` is look-ahead ground + AGL)
+    or "auto" (a pre-planned AUTO mission; ``reference_m`` is the navigator's planned altitude).
     ``source``: where the log came from; ``notes``: what the reader of the report must know.
     """
 
@@ -81,6 +83,7 @@ class Run:
     vehicle: Mapping[str, Any] = field(default_factory=dict)
     software: str = ""
     completed: bool | None = None
+    mode: str = "terrain-following"
     leg: NDArray[np.bool_] | None = None
     extra: Mapping[str, NDArray[np.str_]] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
@@ -212,7 +215,8 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
                ceiling_agl_m=float(ceiling if ceiling is not None else LEGAL_CEILING_AGL_M), source=str(log_path),
                mission=mission, dem=dem, datum=datum, controller=dict(meta.get("controller") or {}),
                vehicle=dict(meta.get("vehicle") or {}), software=str(meta.get("software") or ""),
-               completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None, leg=leg, extra=extra, notes=tuple(notes))
+               completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None,
+               mode=str(meta.get("mode") or "terrain-following"), leg=leg, extra=extra, notes=tuple(notes))
 
 
 def simulated_run(label: str, result, terrain: Terrain, mission: Mission, params, vehicle, *,
