@@ -114,9 +114,11 @@ def export_track(run: Run, fmt: str, out_path: str | Path, start: datetime | Non
     t = log.t_s - log.t_s[0]
     want = "ellipsoid" if fmt == "czml" else "msl"
     h, note = export_heights(datum, log.lat_deg, log.lon_deg, log.alt_m, want)
-    desc = (f"{run.label}: {len(log)} points every {np.median(np.diff(t)) if len(t) > 1 else 0:.1f} s from {run.source}; "
-            f"wanted {'(not recorded)' if run.target_agl_m is None else f'{run.target_agl_m:g} m'} above the DEM ground; DEM datum {datum.value}; times = {_iso(start)} + "
-            f"the log's t_s. Made by terrafollow {terrafollow.__version__}." + (f" NOTE: {note}." if note else ""))
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    wanted = "not recorded" if run.target_agl_m is None else f"{run.target_agl_m:g} m"
+    desc = (f"{run.label}: {len(log)} points every {period:.1f} s from {run.source}; wanted height above the DEM "
+            f"ground {wanted}; DEM datum {datum.value}; times = {_iso(start)} + the log's t_s. "
+            f"Made by terrafollow {terrafollow.__version__}." + (f" NOTE: {note}." if note else ""))
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     writer = {"kml": _kml, "gpx": _gpx, "czml": _czml}[fmt]
