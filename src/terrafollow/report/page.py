@@ -339,7 +339,7 @@ h2 { font-size:17px; margin:2px 0 8px; } h3 { font-size:15px; margin:16px 0 6px;
 .status.good { background:#e3f4e8; color:#1e7a3c; } .status.bad { background:#fbe4e4; color:#a1241b; }
 .cards { display:grid; grid-template-columns:repeat(auto-fill, minmax(165px, 1fr)); gap:8px; }
 .card { background:#fff; border:1px solid var(--line); border-radius:8px; padding:8px 10px; }
-.card .k { color:var(--muted); font-size:12px; } .card .v { font-size:18px; font-weight:600; }
+.card .k { color:var(--muted); font-size:12px; } .card .v { font-size:17px; font-weight:600; }
 .card.bad .v { color:#a1241b; }
 .figure { width:100%; }
 .caption { color:var(--muted); font-size:12.5px; margin:4px 2px 0; }
