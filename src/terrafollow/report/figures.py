@@ -144,7 +144,7 @@ def _layout(fig: go.Figure, height: int, **kw) -> go.Figure:
 def map_figure(views: list[RunView], shade: Hillshade | None, route_lat_lon: tuple[NDArray, NDArray] | None,
                datum: str) -> go.Figure:
     """Plan view: hillshade and contours of the DEM, the route with numbered waypoints, each flown
-    track, where the stop rule held, the lowest clearance and the largest AGL error."""
+    track, where it flew slowly (by cause), the lowest clearance and the largest AGL error."""
     fig = go.Figure()
     frame = views[0].frame
     if shade is not None:
@@ -174,14 +174,16 @@ def map_figure(views: list[RunView], shade: Hillshade | None, route_lat_lon: tup
     for v in views:
         e, n = v.local
         one = len(views) == 1
-        stop = v.log.horizontal_stop > 0.5
-        if np.any(stop):
-            se = np.where(stop, e, np.nan)
-            sn = np.where(stop, n, np.nan)
+        for cause in dict.fromkeys(st.cause for st in v.slowdowns):  # the slow stretches, by main cause
+            slow = np.zeros(len(v.log), bool)
+            for st in v.slowdowns:
+                if st.cause == cause:
+                    slow[st.start_row:st.end_row + 1] = True
+            se, sn = np.where(slow, e, np.nan), np.where(slow, n, np.nan)
             k = display_rows([se, sn], MAX_POINTS)
             fig.add_trace(go.Scatter(x=_r(se[k] / 1000.0, 5), y=_r(sn[k] / 1000.0, 5), mode="lines",
-                                     name=("" if one else f"{v.name}: ") + "horizontal stop (stop rule)",
-                                     line=dict(color=CAUSE_COLOURS[STOP_RULE], width=11), opacity=0.85,
+                                     name=("" if one else f"{v.name}: ") + f"slow: {cause}", legendgroup=f"slow {cause}",
+                                     line=dict(color=cause_colour(cause), width=11), opacity=0.85,
                                      hoverinfo="skip", connectgaps=False))
         keep = display_rows([e, n, v.log.agl_m], MAX_POINTS)
         custom = np.column_stack([v.rows[keep], v.log.t_s[keep], v.log.agl_m[keep], v.agl_error_m[keep],
@@ -336,7 +338,8 @@ def error_figure(views: list[RunView], band_m: float = PAPER_BAND_M) -> go.Figur
 
 
 def speed_figure(views: list[RunView]) -> go.Figure:
-    """Commanded and actual vertical and horizontal speed, with the stretches flown slowly shaded by cause."""
+    """Commanded and actual vertical and horizontal speed over time (a stop has no length along the track,
+    only a duration), with the stretches flown slowly shaded by cause."""
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.07,
                         subplot_titles=("vertical speed (up +)", "horizontal speed"))
     fig.update_annotations(font_size=12)  # the subplot titles
@@ -344,20 +347,20 @@ def speed_figure(views: list[RunView]) -> go.Figure:
         lg = v.log
         speed, cmd = v.speeds
         keep = display_rows([lg.v_up_mps, lg.v_cmd_up_mps, speed, cmd], MAX_POINTS)
-        x = _r(v.distance_km[keep], 4)
-        t = _r(lg.t_s[keep], 1)
+        x = _r(lg.t_s[keep] - lg.t_s[0], 2)
+        t = _r(v.distance_km[keep], 3)
         for row, actual, command, what in ((1, lg.v_up_mps, lg.v_cmd_up_mps, "vertical"), (2, speed, cmd, "horizontal")):
             fig.add_trace(go.Scatter(x=x, y=_r(_mean(command, COMMAND_MEAN_ROWS)[keep], 3), mode="lines",
                                      name=f"{v.name}: commanded ({COMMAND_MEAN_ROWS * 0.2:g} s mean)",
                                      legendgroup=f"{v.index}cmd", showlegend=row == 1,
                                      line=dict(color=v.colour, width=1.2, dash="dot"), opacity=0.8, customdata=t,
-                                     hovertemplate=f"commanded {what} (mean) %{{y:.2f}} m/s, t %{{customdata:.1f}} s"
+                                     hovertemplate=f"commanded {what} (mean) %{{y:.2f}} m/s, %{{customdata:.2f}} km"
                                                    f"<extra>{v.name}</extra>"),
                           row=row, col=1)
             fig.add_trace(go.Scatter(x=x, y=_r(actual[keep], 3), mode="lines", name=f"{v.name}: actual",
                                      legendgroup=f"{v.index}act", showlegend=row == 1,
                                      line=dict(color=v.colour, width=1.6), customdata=t,
-                                     hovertemplate=f"actual {what} %{{y:.2f}} m/s, t %{{customdata:.1f}} s<extra>{v.name}</extra>"),
+                                     hovertemplate=f"actual {what} %{{y:.2f}} m/s, %{{customdata:.2f}} km<extra>{v.name}</extra>"),
                           row=row, col=1)
     vmax = views[0].run.max_v_ver_mps
     if vmax is not None:
@@ -370,7 +373,8 @@ def speed_figure(views: list[RunView]) -> go.Figure:
     base = views[0]
     shapes = []
     for s in base.slowdowns:  # shapes as one list: plotly's add_vrect is slow for dozens of them
-        x0, x1 = float(base.distance_km[s.start_row]), float(base.distance_km[s.end_row])
+        t0 = float(base.log.t_s[0])
+        x0, x1 = s.start_t_s - t0, s.end_t_s - t0
         shapes.append(dict(type="rect", xref="x2", yref="paper", x0=x0, x1=max(x1, x0 + 1e-3), y0=0, y1=1,
                            fillcolor=cause_colour(s.cause), opacity=0.22, line_width=0, layer="below"))
         seen.add(s.cause)
@@ -379,7 +383,7 @@ def speed_figure(views: list[RunView]) -> go.Figure:
         fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", name=f"slow: {cause}",
                                  marker=dict(symbol="square", size=12, color=cause_colour(cause), opacity=0.5),
                                  hoverinfo="skip"), row=2, col=1)
-    fig.update_xaxes(title_text="distance flown (km)", row=2, col=1)
+    fig.update_xaxes(title_text="time since the start of the mission leg (s)", row=2, col=1)
     fig.update_yaxes(title_text="m/s", row=1, col=1)
     fig.update_yaxes(title_text="m/s", rangemode="tozero", row=2, col=1)
     fig = _layout(fig, 640, hovermode="closest", margin=dict(l=64, r=24, t=84, b=48))

@@ -261,7 +261,8 @@ def build_report(runs: Sequence[Run], terrain=None, title: str | None = None) ->
         ("Map", _figure_block("fig-map", map_figure(views, shade, route, datum),
                               "Hillshade computed from the DEM (light from the north-west), contours with the ground "
                               "height on hover. White: the mission's route, waypoints numbered as the controller counts "
-                              "them. Orange: where the stop rule held the horizontal speed at 0.")),
+                              "them. Wide bands: where it flew below 70 % of its cruise speed, coloured by cause "
+                              "(orange: the stop rule held the horizontal speed at 0; see Speeds and slow-downs).")),
         ("Height and ground", _figure_block("fig-profile", profile_figure(views, datum, band_m=band),
                                             "Green band: the wanted height above ground ± the paper's 5 m. Dotted red: "
                                             "fly's hard clearance envelope (no descent below the minimum clearance, no "
