@@ -154,6 +154,13 @@ def _metadata(folder: Path) -> dict[str, Any]:
     return data
 
 
+def _params(params: Any) -> dict[str, Any]:
+    """A parameter dataclass or mapping as a dict ({} for None)."""
+    if params is None:
+        return {}
+    return asdict(params) if not isinstance(params, Mapping) else dict(params)
+
+
 def _resolve(recorded: str, folder: Path) -> Path | None:
     """A path recorded in a run's metadata: as written (relative to the working directory), else next to the run."""
     for candidate in (Path(recorded), folder / recorded):
@@ -164,11 +171,12 @@ def _resolve(recorded: str, folder: Path) -> Path | None:
 
 def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float | None = None,
              mission: Mission | None = None, dem: DemSpec | None = None,
-             ceiling_agl_m: float | None = None) -> Run:
+             ceiling_agl_m: float | None = None, controller: Any = None, vehicle: Any = None) -> Run:
     """Read a run from a folder (``log.csv`` + ``metrics.json``, or ``fly.csv``) or a flight-log CSV.
 
     Keyword arguments fill in (and, where given, replace) what the run's own metadata says; each
-    replacement is listed in ``Run.notes``. Raises ``TerrafollowError`` naming the file when the
+    replacement is listed in ``Run.notes``. ``controller``/``vehicle``: the ``ControllerParams`` /
+    ``VehicleParams`` (or dicts) a flown log was made with, which its CSV does not record. Raises ``TerrafollowError`` naming the file when the
     log is unreadable. A run whose wanted AGL is known from nowhere loads (its track can be
     exported) but has no metrics (``ConfigurationError``).
     """
@@ -210,11 +218,13 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
             notes.append(f"metrics over the {int(np.sum(leg))} mission-leg rows (state '{FOLLOW_STATE}') "
                          f"of {len(log)}")
     datum = str(meta.get("datum") or "DEM datum")
+    controller = _params(controller) or dict(meta.get("controller") or {})
+    vehicle = _params(vehicle) or dict(meta.get("vehicle") or {})
     return Run(label=label or (path.name if path.is_dir() else log_path.stem), log=log,
                target_agl_m=None if agl is None else float(agl),
                ceiling_agl_m=float(ceiling if ceiling is not None else LEGAL_CEILING_AGL_M), source=str(log_path),
-               mission=mission, dem=dem, datum=datum, controller=dict(meta.get("controller") or {}),
-               vehicle=dict(meta.get("vehicle") or {}), software=str(meta.get("software") or ""),
+               mission=mission, dem=dem, datum=datum, controller=controller,
+               vehicle=vehicle, software=str(meta.get("software") or ""),
                completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None,
                mode=str(meta.get("mode") or "terrain-following"), leg=leg, extra=extra, notes=tuple(notes))
 
