@@ -15,6 +15,7 @@ import pytest
 from terrafollow.analysis.metrics import flight_metrics
 from terrafollow.analysis.summary import format_metrics
 from terrafollow.cli.main import main
+from terrafollow.control import ControllerParams
 from terrafollow.report import load_run, write_report
 from terrafollow.report.decimate import display_rows
 from terrafollow.report.export import export_track
@@ -110,6 +111,7 @@ def test_a_flown_sitl_log_reports_its_mission_leg_with_the_recorded_figures(tmp_
     assert m.samples < len(run.log) and any("mission-leg rows" in n for n in run.notes)
     dem = [str(shared_file("dem", "N37W004.hgt")), str(shared_file("dem", "N36W004.hgt"))]
     mission = str(shared_file("missions", "mulhacen_mountain.kml"))
+    assert load_run(log, target_agl_m=40.0, controller=ControllerParams(look_ahead_m=4.0)).controller["look_ahead_m"] == 4.0
     out = tmp_path / "fly.html"
     assert main(["report", str(log), "--dem", *dem, "--mission", mission, "--out", str(out), "--label", "SITL"]) == 0
     text = out.read_text()

@@ -230,20 +230,26 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
 
 
 def simulated_run(label: str, result, terrain: Terrain, mission: Mission, params, vehicle, *,
-                  ceiling_agl_m: float = LEGAL_CEILING_AGL_M, source: str = "simulation (log not written)",
-                  crs: str | None = None, vertical_datum: str | None = None) -> Run:
-    """A :class:`Run` of a ``sim.simulate`` result (``SimulationResult``) flown over the open ``terrain``.
+                  target_agl_m: float | None = None, ceiling_agl_m: float = LEGAL_CEILING_AGL_M,
+                  source: str = "simulation (log not written)", crs: str | None = None,
+                  vertical_datum: str | None = None) -> Run:
+    """A :class:`Run` of a simulation result (``sim.simulate``'s or ``simulate_auto``'s) over the open ``terrain``.
 
-    ``params``/``vehicle``: the ``ControllerParams``/``VehicleParams`` it was flown with; ``crs`` and
-    ``vertical_datum``: the options the terrain was opened with (recorded so it can be reopened).
+    ``params``: the ``ControllerParams`` it was flown with, or None for a pre-planned AUTO flight
+    (then give ``target_agl_m``); ``vehicle``: its ``VehicleParams``; ``crs``/``vertical_datum``:
+    the options the terrain was opened with (recorded so it can be reopened).
     """
     import terrafollow
 
-    return Run(label=label, log=result.log, target_agl_m=float(np.ravel(params.target_agl_m)[0]),
-               ceiling_agl_m=ceiling_agl_m, source=source, mission=mission,
-               dem=DemSpec.of(terrain, crs, vertical_datum), datum=terrain.vertical_datum.value,
-               controller=asdict(params), vehicle=asdict(vehicle), software=f"terrafollow {terrafollow.__version__}",
-               completed=bool(result.completed))
+    if target_agl_m is None:
+        if params is None:
+            raise ConfigurationError(f"{label}: give target_agl_m for a flight without controller parameters")
+        target_agl_m = float(np.ravel(params.target_agl_m)[0])
+    return Run(label=label, log=result.log, target_agl_m=float(target_agl_m), ceiling_agl_m=ceiling_agl_m,
+               source=source, mission=mission, dem=DemSpec.of(terrain, crs, vertical_datum),
+               datum=terrain.vertical_datum.value, controller=_params(params), vehicle=_params(vehicle),
+               software=f"terrafollow {terrafollow.__version__}", completed=bool(result.completed),
+               mode="terrain-following" if params is not None else "auto")
 
 
 def common_dem(runs: Sequence[Run]) -> DemSpec | None:
