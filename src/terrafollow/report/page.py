@@ -175,7 +175,9 @@ def _params_table(params: Any) -> str:
     items = asdict(params) if is_dataclass(params) else dict(params)
     if not items:
         return "<p>not recorded with this run</p>"
-    return _table(["parameter", "value"], [[k, _fmt_value(v)] for k, v in items.items()], "compact params")
+    cells = "".join(f"<div><dt>{_esc(k)}</dt><dd>{_esc(_fmt_value(v))}</dd></div>" for k, v in items.items())
+    return f'<dl class="kv">{cells}</dl>'
+
 
 
 def _fmt_value(v: Any) -> str:
@@ -353,6 +355,10 @@ table.compact td { font-variant-numeric: tabular-nums; }
 details summary { cursor:pointer; color:#17324d; margin:6px 0; }
 .notes { color:#7a4b00; background:#fff7e6; border:1px solid #f3d9a4; border-radius:8px; padding:8px 26px; }
 code { background:#f0f3f7; padding:0 4px; border-radius:3px; }
+dl.kv { columns: 4 230px; column-gap: 28px; margin: 6px 0; font-size: 13px; }
+dl.kv div { display:flex; justify-content:space-between; border-bottom:1px solid var(--line); padding:3px 2px;
+            break-inside: avoid; }
+dl.kv dt { color:var(--muted); } dl.kv dd { margin:0 0 0 12px; font-variant-numeric: tabular-nums; }
 """
 
 _PAGE = """<!DOCTYPE html>
