@@ -1,7 +1,7 @@
 """``terrafollow report RUN... --out report.html``: one self-contained HTML report of one or several runs.
 
-A RUN is a folder written by ``simulate`` (log.csv + metrics.json; with ``--compare`` both flights),
-a folder holding ``fly.csv``, or a flight-log CSV. The page needs no network to view: plotly.js is
+A RUN is a folder written by ``simulate`` (log.csv + metrics.json; its ``log_without.csv``, the
+``--compare`` flight, is a RUN of its own), a folder holding ``fly.csv``, or a flight-log CSV. The page needs no network to view: plotly.js is
 inlined and the map's hillshade is computed from the DEM. What a log does not record (flown
 logs: the DEM, the mission, the wanted AGL) give with --dem, --mission, --agl; given for a run
 that records its own, they replace it and the report says so. With several runs the metrics
@@ -24,7 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("report.html"), help="HTML file to write (%(default)s)")
     p.add_argument("--label", action="append", default=[], metavar="NAME",
                    help="name of each run in the report, in order (default: folder or file name)")
-    add_dem_arguments(p)
+    p.add_argument("--dem", nargs="+", metavar="PATH",
+                   help="DEM files of the flight (default: the DEM the run records; flown logs record none)")
+    add_dem_arguments(p, paths_option=False)
     add_mission_arguments(p)
     p.add_argument("--agl", type=float, metavar="M",
                    help="wanted height above ground, m, for logs that do not record it (default: the --mission's "
