@@ -27,7 +27,9 @@ from terrafollow.terrain import BUILTIN_NAME, Terrain, builtin_terrain
 
 LOG_NAMES = ("log.csv", "fly.csv")  # the log a folder holds: simulate's, then fly's
 METADATA_NAME = "metrics.json"     # simulate's description of the run
-FOLLOW_STATE = "follow"            # fly's state while on the mission leg
+# fly's states on the mission leg (link.recorder): following, flying the plan in AUTO, holding
+# through stale telemetry; not "stop" (after a safety stop) nor "complete" (after the mission)
+LEG_STATES = ("follow", "auto", "hold")
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,7 @@ class DemSpec:
 @dataclass(frozen=True)
 class Run:
     """One flight with its inputs. ``log`` holds every row; ``leg`` marks the mission-leg rows
-    (all rows for a simulation; ``state == follow`` for a flown log), over which the metrics are taken.
+    (all rows for a simulation; ``state`` in ``LEG_STATES`` for a flown log), over which the metrics are taken.
 
     ``extra``: the flown log's link columns as text (state, mode, limit, ...), each of shape (T,).
     ``controller``/``vehicle``: parameters as recorded (empty when the log does not record them).
@@ -210,13 +212,17 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
     agl = given("wanted AGL (m)", target_agl_m, meta.get("target_agl_m"))
     ceiling = given("AGL ceiling (m)", ceiling_agl_m, meta.get("ceiling_agl_m"))
     leg = None
+    mode = str(meta.get("mode") or "terrain-following")
     if "state" in extra:
-        leg = extra["state"] == FOLLOW_STATE
+        leg = np.isin(extra["state"], LEG_STATES)
         if not np.any(leg):
-            raise TerrafollowError(f"{log_path}: no row with state '{FOLLOW_STATE}': the log holds no mission leg")
+            raise TerrafollowError(f"{log_path}: no row with state {'/'.join(LEG_STATES)}: the log holds no mission leg")
         if not np.all(leg):
-            notes.append(f"metrics over the {int(np.sum(leg))} mission-leg rows (state '{FOLLOW_STATE}') "
-                         f"of {len(log)}")
+            states = ", ".join(sorted(set(extra["state"][~leg].tolist())))
+            notes.append(f"metrics over the {int(np.sum(leg))} mission-leg rows of {len(log)} "
+                         f"(left out: state {states})")
+        if np.any(extra["state"] == "auto"):
+            mode = "auto"
     datum = str(meta.get("datum") or "DEM datum")
     controller = _params(controller) or dict(meta.get("controller") or {})
     vehicle = _params(vehicle) or dict(meta.get("vehicle") or {})
@@ -226,7 +232,7 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
                mission=mission, dem=dem, datum=datum, controller=controller,
                vehicle=vehicle, software=str(meta.get("software") or ""),
                completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None,
-               mode=str(meta.get("mode") or "terrain-following"), leg=leg, extra=extra, notes=tuple(notes))
+               mode=mode, leg=leg, extra=extra, notes=tuple(notes))
 
 
 def simulated_run(label: str, result, terrain: Terrain, mission: Mission, params, vehicle, *,
