@@ -3,12 +3,15 @@
 The flight is simulated over Mulhacén (the shared SRTM tiles; else the built-in Jacksboro DEM),
 flying the route out and back until an hour has passed. Goals (issue 12): the report stays under
 10 MB and opens (navigation to every figure drawn) in under 3 s. Baseline in the same process:
-the same report drawn from every row (no display decimation), to show what thinning buys.
+the same report drawn from every row (no display decimation), to show what thinning buys, and
+the page without its figures (the fixed cost of parsing the inlined plotly.js). Open times
+depend on the machine's load: on the shared 2-core development machine they vary 2x run to run.
 Needs Chromium (Debian: apt-get install chromium) for the open times; prints sizes regardless.
 """
 
 from __future__ import annotations
 
+import re
 import statistics
 import tempfile
 import time
@@ -84,10 +87,14 @@ def main() -> None:
             if find_chromium() is None:
                 print("no Chromium on PATH: open times not measured (apt-get install chromium)")
                 return
+            bare = Path(tmp) / "plotly_only.html"  # the same page without figures: plotly.js's own load time
+            bare.write_text(re.sub(r'<div class="figure" id="[^"]+"></div>', "", out.read_text()))
             ready, drawn = open_times(out)
-            full_ready, full_drawn = open_times(full)
+            full_ready, _ = open_times(full)
+            bare_ready, _ = open_times(bare)
             print(f"open in headless Chromium (median of 3): {ready:.2f} s to every figure drawn "
-                  f"(page clock {drawn:.2f} s); every row drawn: {full_ready:.2f} s (ratio {full_ready / ready:.1f}x) "
+                  f"(page clock {drawn:.2f} s); every row drawn: {full_ready:.2f} s (ratio {full_ready / ready:.1f}x); "
+                  f"the page without figures (loading plotly.js): {bare_ready:.2f} s "
                   f"-> goal < 3 s: {'PASS' if ready < 3.0 else 'FAIL'}")
 
 
