@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, help="file to write (default: track.FORMAT next to the log)")
     p.add_argument("--agl", type=float, metavar="M", help="wanted height above ground, m, noted in the file (per-point AGL needs none)")
     p.add_argument("--start", type=_start, metavar="ISO", help="UTC time of the first row, e.g. 2025-07-14T10:30:00Z")
-    p.add_argument("--dem", nargs="+", metavar="PATH",
+    p.add_argument("--dem", nargs="+", action="extend", metavar="PATH",
                    help="DEM files of the flight (default: the DEM the run records; flown logs record none)")
     add_dem_arguments(p, paths_option=False)
     p.set_defaults(func=run)

@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("report.html"), help="HTML file to write (%(default)s)")
     p.add_argument("--label", action="append", default=[], metavar="NAME",
                    help="name of each run in the report, in order (default: folder or file name)")
-    p.add_argument("--dem", nargs="+", metavar="PATH",
+    p.add_argument("--dem", nargs="+", action="extend", metavar="PATH",
                    help="DEM files of the flight (default: the DEM the run records; flown logs record none)")
     add_dem_arguments(p, paths_option=False)
     add_mission_arguments(p)
