@@ -21,12 +21,15 @@ from numpy.typing import NDArray
 from terrafollow.analysis.metrics import LEGAL_CEILING_AGL_M, FlightMetrics, flight_metrics
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.mission import Mission, load_mission
+from terrafollow.scenario import BUILTIN_MISSION_PATH, builtin_mission
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
 from terrafollow.terrain import BUILTIN_NAME, Terrain, builtin_terrain
 
 LOG_NAMES = ("log.csv", "fly.csv")  # the log a folder holds: simulate's, then fly's
 METADATA_NAME = "metrics.json"     # simulate's description of the run
-FOLLOW_STATE = "follow"            # fly's state while on the mission leg
+# fly's states on the mission leg (link.recorder): following, flying the plan in AUTO, holding
+# through stale telemetry; not "stop" (after a safety stop) nor "complete" (after the mission)
+LEG_STATES = ("follow", "auto", "hold")
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,9 @@ class DemSpec:
     crs: str | None = None
     vertical_datum: str | None = None
     smoothing_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "paths", tuple(str(p) for p in self.paths))  # from JSON: a list
 
     @classmethod
     def of(cls, terrain: Terrain, crs: str | None = None, vertical_datum: str | None = None) -> DemSpec:
@@ -58,10 +64,12 @@ class DemSpec:
 @dataclass(frozen=True)
 class Run:
     """One flight with its inputs. ``log`` holds every row; ``leg`` marks the mission-leg rows
-    (all rows for a simulation; ``state == follow`` for a flown log), over which the metrics are taken.
+    (all rows for a simulation; ``state`` in ``LEG_STATES`` for a flown log), over which the metrics are taken.
 
     ``extra``: the flown log's link columns as text (state, mode, limit, ...), each of shape (T,).
     ``controller``/``vehicle``: parameters as recorded (empty when the log does not record them).
+    ``mode``: "terrain-following" (real-time controller; ``reference_m`` is look-ahead ground + AGL)
+    or "auto" (a pre-planned AUTO mission; ``reference_m`` is the navigator's planned altitude).
     ``source``: where the log came from; ``notes``: what the reader of the report must know.
     """
 
@@ -77,6 +85,7 @@ class Run:
     vehicle: Mapping[str, Any] = field(default_factory=dict)
     software: str = ""
     completed: bool | None = None
+    mode: str = "terrain-following"
     leg: NDArray[np.bool_] | None = None
     extra: Mapping[str, NDArray[np.str_]] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
@@ -147,6 +156,13 @@ def _metadata(folder: Path) -> dict[str, Any]:
     return data
 
 
+def _params(params: Any) -> dict[str, Any]:
+    """A parameter dataclass or mapping as a dict ({} for None)."""
+    if params is None:
+        return {}
+    return asdict(params) if not isinstance(params, Mapping) else dict(params)
+
+
 def _resolve(recorded: str, folder: Path) -> Path | None:
     """A path recorded in a run's metadata: as written (relative to the working directory), else next to the run."""
     for candidate in (Path(recorded), folder / recorded):
@@ -157,11 +173,12 @@ def _resolve(recorded: str, folder: Path) -> Path | None:
 
 def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float | None = None,
              mission: Mission | None = None, dem: DemSpec | None = None,
-             ceiling_agl_m: float | None = None) -> Run:
+             ceiling_agl_m: float | None = None, controller: Any = None, vehicle: Any = None) -> Run:
     """Read a run from a folder (``log.csv`` + ``metrics.json``, or ``fly.csv``) or a flight-log CSV.
 
     Keyword arguments fill in (and, where given, replace) what the run's own metadata says; each
-    replacement is listed in ``Run.notes``. Raises ``TerrafollowError`` naming the file when the
+    replacement is listed in ``Run.notes``. ``controller``/``vehicle``: the ``ControllerParams`` /
+    ``VehicleParams`` (or dicts) a flown log was made with, which its CSV does not record. Raises ``TerrafollowError`` naming the file when the
     log is unreadable. A run whose wanted AGL is known from nowhere loads (its track can be
     exported) but has no metrics (``ConfigurationError``).
     """
@@ -182,7 +199,9 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
             notes.append(f"{name} {value} given for the report replaces the run's own {recorded}")
         return value
 
-    if mission is None and meta.get("mission"):
+    if mission is None and meta.get("mission") == BUILTIN_MISSION_PATH:
+        mission = builtin_mission()
+    elif mission is None and meta.get("mission"):
         found = _resolve(str(meta["mission"]), folder)
         if found is None:
             notes.append(f"mission file {meta['mission']} recorded by the run is not found")
@@ -193,37 +212,50 @@ def load_run(path: str | Path, *, label: str | None = None, target_agl_m: float 
     agl = given("wanted AGL (m)", target_agl_m, meta.get("target_agl_m"))
     ceiling = given("AGL ceiling (m)", ceiling_agl_m, meta.get("ceiling_agl_m"))
     leg = None
+    mode = str(meta.get("mode") or "terrain-following")
     if "state" in extra:
-        leg = extra["state"] == FOLLOW_STATE
+        leg = np.isin(extra["state"], LEG_STATES)
         if not np.any(leg):
-            raise TerrafollowError(f"{log_path}: no row with state '{FOLLOW_STATE}': the log holds no mission leg")
+            raise TerrafollowError(f"{log_path}: no row with state {'/'.join(LEG_STATES)}: the log holds no mission leg")
         if not np.all(leg):
-            notes.append(f"metrics over the {int(np.sum(leg))} mission-leg rows (state '{FOLLOW_STATE}') "
-                         f"of {len(log)}")
+            states = ", ".join(sorted(set(extra["state"][~leg].tolist())))
+            notes.append(f"metrics over the {int(np.sum(leg))} mission-leg rows of {len(log)} "
+                         f"(left out: state {states})")
+        if np.any(extra["state"] == "auto"):
+            mode = "auto"
     datum = str(meta.get("datum") or "DEM datum")
+    controller = _params(controller) or dict(meta.get("controller") or {})
+    vehicle = _params(vehicle) or dict(meta.get("vehicle") or {})
     return Run(label=label or (path.name if path.is_dir() else log_path.stem), log=log,
                target_agl_m=None if agl is None else float(agl),
                ceiling_agl_m=float(ceiling if ceiling is not None else LEGAL_CEILING_AGL_M), source=str(log_path),
-               mission=mission, dem=dem, datum=datum, controller=dict(meta.get("controller") or {}),
-               vehicle=dict(meta.get("vehicle") or {}), software=str(meta.get("software") or ""),
-               completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None, leg=leg, extra=extra, notes=tuple(notes))
+               mission=mission, dem=dem, datum=datum, controller=controller,
+               vehicle=vehicle, software=str(meta.get("software") or ""),
+               completed=meta.get("completed") if log_path.name == LOG_NAMES[0] else None,
+               mode=mode, leg=leg, extra=extra, notes=tuple(notes))
 
 
 def simulated_run(label: str, result, terrain: Terrain, mission: Mission, params, vehicle, *,
-                  ceiling_agl_m: float = LEGAL_CEILING_AGL_M, source: str = "simulation (log not written)",
-                  crs: str | None = None, vertical_datum: str | None = None) -> Run:
-    """A :class:`Run` of a ``sim.simulate`` result (``SimulationResult``) flown over the open ``terrain``.
+                  target_agl_m: float | None = None, ceiling_agl_m: float = LEGAL_CEILING_AGL_M,
+                  source: str = "simulation (log not written)", crs: str | None = None,
+                  vertical_datum: str | None = None) -> Run:
+    """A :class:`Run` of a simulation result (``sim.simulate``'s or ``simulate_auto``'s) over the open ``terrain``.
 
-    ``params``/``vehicle``: the ``ControllerParams``/``VehicleParams`` it was flown with; ``crs`` and
-    ``vertical_datum``: the options the terrain was opened with (recorded so it can be reopened).
+    ``params``: the ``ControllerParams`` it was flown with, or None for a pre-planned AUTO flight
+    (then give ``target_agl_m``); ``vehicle``: its ``VehicleParams``; ``crs``/``vertical_datum``:
+    the options the terrain was opened with (recorded so it can be reopened).
     """
     import terrafollow
 
-    return Run(label=label, log=result.log, target_agl_m=float(np.ravel(params.target_agl_m)[0]),
-               ceiling_agl_m=ceiling_agl_m, source=source, mission=mission,
-               dem=DemSpec.of(terrain, crs, vertical_datum), datum=terrain.vertical_datum.value,
-               controller=asdict(params), vehicle=asdict(vehicle), software=f"terrafollow {terrafollow.__version__}",
-               completed=bool(result.completed))
+    if target_agl_m is None:
+        if params is None:
+            raise ConfigurationError(f"{label}: give target_agl_m for a flight without controller parameters")
+        target_agl_m = float(np.ravel(params.target_agl_m)[0])
+    return Run(label=label, log=result.log, target_agl_m=float(target_agl_m), ceiling_agl_m=ceiling_agl_m,
+               source=source, mission=mission, dem=DemSpec.of(terrain, crs, vertical_datum),
+               datum=terrain.vertical_datum.value, controller=_params(params), vehicle=_params(vehicle),
+               software=f"terrafollow {terrafollow.__version__}", completed=bool(result.completed),
+               mode="terrain-following" if params is not None else "auto")
 
 
 def common_dem(runs: Sequence[Run]) -> DemSpec | None:
