@@ -45,17 +45,21 @@ def replay_closed(run, vehicle=SITL):
                            read_flight_log(folder / "fly.csv"), rec)
 
 
-@pytest.mark.shared_data
-@pytest.mark.slow
-@pytest.mark.parametrize("run", ["mulhacen_paper_L4", "mulhacen_autotuned_L11.6"])
-def test_closed_loop_reproduces_mountain_flights(run):
-    r = replay_closed(run)
+def assert_within_fidelity_bounds(r):
     real, sim = r.recorded_metrics, r.simulated_metrics
     assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
     assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
     assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
     assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
     assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+@pytest.mark.parametrize("run", ["mulhacen_paper_L4", "mulhacen_autotuned_L11.6"])
+def test_closed_loop_reproduces_mountain_flights(run):
+    r = replay_closed(run)
+    assert_within_fidelity_bounds(r)
 
 
 @pytest.mark.shared_data
@@ -146,12 +150,7 @@ def test_identified_from_one_recording_predicts_another():
     assert fit.measured["baro_noise_m"] < 0.05 and fit.measured["gnss_noise_m"] < 0.05  # SITL: noise-free
     assert np.all(fit.rms_after_mps[1:] < 0.5 * fit.rms_before_mps[1:])  # north and up, where it flew
     r = replay_closed("mulhacen_paper_L4", fit.vehicle)
-    real, sim = r.recorded_metrics, r.simulated_metrics
-    assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
-    assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
-    assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
-    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
-    assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+    assert_within_fidelity_bounds(r)
 
 
 @pytest.mark.shared_data
