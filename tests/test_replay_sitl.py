@@ -45,17 +45,21 @@ def replay_closed(run, vehicle=SITL):
                            read_flight_log(folder / "fly.csv"), rec)
 
 
-@pytest.mark.shared_data
-@pytest.mark.slow
-@pytest.mark.parametrize("run", ["mulhacen_paper_L4", "mulhacen_autotuned_L11.6"])
-def test_closed_loop_reproduces_mountain_flights(run):
-    r = replay_closed(run)
+def assert_within_fidelity_bounds(r):
     real, sim = r.recorded_metrics, r.simulated_metrics
     assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
     assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
     assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
     assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
     assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+@pytest.mark.parametrize("run", ["mulhacen_paper_L4", "mulhacen_autotuned_L11.6"])
+def test_closed_loop_reproduces_mountain_flights(run):
+    r = replay_closed(run)
+    assert_within_fidelity_bounds(r)
 
 
 @pytest.mark.shared_data
@@ -146,12 +150,7 @@ def test_identified_from_one_recording_predicts_another():
     assert fit.measured["baro_noise_m"] < 0.05 and fit.measured["gnss_noise_m"] < 0.05  # SITL: noise-free
     assert np.all(fit.rms_after_mps[1:] < 0.5 * fit.rms_before_mps[1:])  # north and up, where it flew
     r = replay_closed("mulhacen_paper_L4", fit.vehicle)
-    real, sim = r.recorded_metrics, r.simulated_metrics
-    assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
-    assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
-    assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
-    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
-    assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+    assert_within_fidelity_bounds(r)
 
 
 @pytest.mark.shared_data
@@ -179,3 +178,18 @@ def test_replay_refuses_bad_logs_naming_them(tmp_path, capsys):
     junk.write_bytes(b"\x00\x01not a tlog" * 50)
     assert main(["replay", str(junk)]) == 2
     assert "junk.tlog" in capsys.readouterr().err
+
+
+@pytest.mark.shared_data
+def test_recorded_climb_rate_lag_is_bounded_by_the_model():
+    """The real climb rate trails the position controller's target by ~0.12 s (PSCD TVD -> VD); the
+    model's acceleration-loop lag, which `check` uses, bounds it from above by at most 0.1 s."""
+    from terrafollow.replay import read_dataflash
+
+    d = read_dataflash(shared_file("sitl", "mulhacen_paper_L4", "autopilot"))["PSCD"]
+    t, target, actual = d["TimeUS"] * 1e-6, -d["TVD"], -d["VD"]
+    lags = np.arange(0.0, 0.4, 0.01)
+    rms = [np.sqrt(np.mean((actual - np.interp(t - lag, t, target)) ** 2)) for lag in lags]
+    recorded = float(lags[int(np.argmin(rms))])
+    assert 0.08 <= recorded <= 0.16
+    assert recorded <= PROFILES["arducopter"].vertical_response_lag_s <= recorded + 0.1

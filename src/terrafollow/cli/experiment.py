@@ -28,7 +28,6 @@ import numpy as np
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
-from terrafollow.sim.simulator import simulate
 
 
 def _distances(text: str) -> np.ndarray:
@@ -99,6 +98,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.sim.simulator import simulate
     from terrafollow.analysis.experiments import (
         adjustment_experiment,
         adjustment_markdown,
