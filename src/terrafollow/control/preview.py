@@ -26,7 +26,7 @@ and, every control period:
    ground speed) + ``kp`` x (planned height where the sensed altitude belongs, ``sensing_lag_s``
    back, minus the sensed altitude), clamped to ``max_v_ver_mps``. Off the route by more than three
    times the vehicle's position noise (after a corner) the plan is shifted by the ground under the
-   vehicle minus the route's (one DEM query per period, as the paper's controller makes).
+   vehicle minus the route's (one DEM query in such periods; the paper's controller makes one every period).
 
 Waypoint sequencing and steering (leg following, corner speeds) are the paper controller's, which
 this class extends. Safe degradation: no terrain ahead -> the speed caps stop the vehicle before it
@@ -422,13 +422,16 @@ class PreviewController(TerrainFollowingController):
         self._v_cmd = speed * move
 
         # vertical: feed-forward of the planned climb at the current speed plus feedback
-        # off the route (after a corner, in wind) the ground under the vehicle is not the route's: offset the plan
-        here_m, here_ok = self.ground(east, north)
-        here_m = np.asarray(here_m, float)
-        raw = np.where(np.asarray(here_ok, bool) & np.isfinite(here_m), here_m - self._at(self._ground, s), 0.0)
-        # only beyond the position noise: on the leg it would feed GNSS noise times the side slope to the climb rate
+        # off the route (after a corner, in wind) the ground under the vehicle is not the route's: shift the plan,
+        # only beyond the position noise (on the leg it would feed GNSS noise times the side slope to the climb)
         noise = self._off_route_m
-        offset = raw if noise == 0 else raw * np.minimum(np.maximum(np.abs(cross) - noise, 0.0) / noise, 1.0)
+        weight = (np.abs(cross) > 0) if noise == 0 else np.minimum(np.maximum(np.abs(cross) - noise, 0.0) / noise, 1.0)
+        offset = np.zeros(self.n)
+        if np.any(weight > 0):  # one DEM query, only when some vehicle is off the route
+            here_m, here_ok = self.ground(east, north)
+            here_m = np.asarray(here_m, float)
+            ok = np.asarray(here_ok, bool) & np.isfinite(here_m)
+            offset = np.where(ok, here_m - self._at(self._ground, s), 0.0) * weight
         reference = self._at(self._height, s) + offset
         behind = self._at(self._height, s - v_est * self._lag) + offset
         slope_ahead = self._at(self._slope, s + v_est * self._ff_lead)
