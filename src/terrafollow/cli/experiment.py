@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from terrafollow.cli._options import add_flight_arguments, open_flight
-from terrafollow.control import ControllerParams
 from terrafollow.errors import ConfigurationError
 
 
@@ -116,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         print(f"mission {mission.path}: {mission.length_m:.0f} m, wanted AGL {agl:g} m")
         if args.experiment == "look-ahead":
-            if not isinstance(params, ControllerParams):
+            if params.name != "paper":
                 raise ConfigurationError("the look-ahead experiment sweeps the paper controller's look-ahead: "
                                          "use --controller paper")
             if np.any(args.distances < 0):
@@ -191,6 +190,7 @@ def run_bound(args: argparse.Namespace) -> int:
 def run_controllers(args: argparse.Namespace) -> int:
     from terrafollow.analysis.comparison import ROW_FIELDS, compare_controllers, comparison_figure, comparison_markdown
     from terrafollow.cli._options import load_controller_values
+    from terrafollow.control import ControllerParams
     from terrafollow.vehicle import vehicle_profile
     from terrafollow.control.preview import PreviewParams
     from terrafollow.tuning.missions import _load, cases_from_args, open_terrain, standard_split
@@ -239,6 +239,7 @@ def _report(args: argparse.Namespace, terrain, setup, flights: list) -> None:
 
 
 def run_modes(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.experiments import write_rows_csv
     from terrafollow.analysis.modes import CONTROLLERS, modes_experiment, modes_markdown
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
