@@ -10,7 +10,8 @@ Each physics step (``VehicleParams.physics_dt_s``) does what AC_PosControl does 
    overspeed gain, horizontal ``shape_vel_accel_xy`` (see ``terrafollow.vehicle.shaping``).
 4. Tracking: acceleration target = desired accel + PSC_VEL*_P (desired vel + PSC_POS*_P pos
    error - vel). Horizontally plus drag compensation (the converged velocity integrators), limited
-   by the lean angle ANGLE_MAX, then a first-order lag (ATC_INPUT_TC). Vertically through
+   to g tan(ANGLE_MAX) as AC_PosControl does, then a first-order lag (ATC_INPUT_TC); the lean is
+   atan(a / g), so a climbing thrust realises more of it, (g + a_z) / g. Vertically through
    ArduCopter's acceleration PI around the hover throttle (PSC_ACCZ_P/I, MOT_THST_HOVER) with the
    motor lag, solved exactly over each step: only part of a change in the target is answered at
    once, the integrator brings the rest (and cancels vertical drag).
@@ -234,7 +235,7 @@ class Multicopter:
         ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
         ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
         atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
-        h_max = (GRAVITY_MPS2 + s["uz"]) * self._tan_max
+        h_max = GRAVITY_MPS2 * self._tan_max  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
         h_len = o.sqrt(ucx * ucx + ucy * ucy)
         sat = h_len > h_max
         self._any_lim = o.any_true(sat)
@@ -254,7 +255,10 @@ class Multicopter:
             uz = (atz - gz) + (s["uz"] - (atz - gz)) * a_z
 
         # 5. rigid body
-        ax, ay, az = ux + gx, uy + gy, uz + gz
+        # the lean is atan(a_h / g) (AC_PosControl's thrust vector has -g vertically) while the thrust
+        # also carries the vertical acceleration: the horizontal acceleration realised is (g + a_z) / g of it
+        tilt_gain = 1.0 + uz / GRAVITY_MPS2
+        ax, ay, az = ux * tilt_gain + gx, uy * tilt_gain + gy, uz + gz
         px, py, pz = px + vx * dt + h * ax, py + vy * dt + h * ay, pz + vz * dt + h * az
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
         self._t += dt
