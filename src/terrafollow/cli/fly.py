@@ -22,7 +22,7 @@ from terrafollow.link.limits import CommandLimits
 
 
 def _epilog() -> str:
-    from terrafollow.link.fly import EXIT_CODES
+    from terrafollow.link.outcome import EXIT_CODES
 
     return "exit codes:\n" + "\n".join(f"  {code:3d}  {text}" for code, text in sorted(EXIT_CODES.items()))
 
@@ -35,9 +35,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", required=True, metavar="URL",
                    help="pymavlink connection: /dev/ttyAMA0,57600 | udpin:0.0.0.0:14550 | tcp:127.0.0.1:5760")
     add_dem_arguments(p)
-    add_mission_arguments(p, required=True)
+    add_mission_arguments(p)
     add_controller_arguments(p)
     p.set_defaults(steering="leg")
+    a = p.add_argument_group("pre-planned AUTO mission")
+    a.add_argument("--auto", action="store_true", help="fly --plan in AUTO instead of following terrain in GUIDED")
+    a.add_argument("--plan", metavar="PLAN", help="planned mission (.plan, .waypoints, .csv, .kml) for --auto")
+    a.add_argument("--max-items", type=int, default=None, metavar="N",
+                   help="the autopilot's mission storage, items with home (default: terrafollow plan's); depends on the board")
     p.add_argument("--cross-track-gain", type=float, default=0.2, metavar="PER_S",
                    help="lateral correction per metre off the leg, 1/s (%(default)s; must be > 0)")
     g = p.add_argument_group("vehicle handling")
@@ -52,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--signing-key", metavar="HEX|PASSPHRASE",
                    help="MAVLink 2 signing key: 64 hex digits, or a passphrase (sha256, as MAVProxy)")
     g.add_argument("--source-system", type=int, default=255, help="our MAVLink system id (%(default)s)")
+    g.add_argument("--serve-terrain", action="store_true",
+                   help="also answer the autopilot's TERRAIN_REQUESTs from --dem (as `terrafollow serve-terrain`)")
+    g.add_argument("--terrain-budget", type=float, default=2880.0, metavar="BYTES_PER_S",
+                   help="link bytes per second for TERRAIN_DATA with --serve-terrain (%(default)g)")
     g.add_argument("--speedup", type=float, default=1.0,
                    help="only against `terrafollow emulate --speedup K`: same K; refused if the vehicle clock disagrees")
     s = p.add_argument_group("safety limits")
@@ -69,6 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="battery below this (or an autopilot low-battery warning): safety stop (%(default)s)")
     s.add_argument("--heartbeat-timeout", type=float, default=30.0, metavar="S", help="wait this long for a heartbeat (%(default)s)")
     s.add_argument("--arm-timeout", type=float, default=120.0, metavar="S", help="keep retrying to arm this long (%(default)s)")
+    s.add_argument("--progress-timeout", type=float, metavar="S",
+                   help="safety stop after this long without progress along the route (default: derived from the "
+                        "speed, 8 s at 10 m/s)")
     s.add_argument("--max-time", type=float, metavar="S", help="safety stop after this long following the mission")
     p.add_argument("--log", type=Path, metavar="CSV", help="flight log (default out/fly/fly-<UTC time>.csv)")
     p.add_argument("--tlog", type=Path, metavar="TLOG", help="MAVLink telemetry log (default: next to --log, .tlog)")
@@ -77,7 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from terrafollow.cli.common import open_dem
-    from terrafollow.link.fly import FlyConfig, fly
+    from terrafollow.link.config import FlyConfig
+    from terrafollow.link.fly import fly
     from terrafollow.link.mav import signing_key
     from terrafollow.mission import load_mission
 
@@ -89,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
     if args.steering != "leg":
         raise ConfigurationError("fly follows the leg with cross-track correction: --steering waypoint is for "
                                  "simulation only (real ArduCopter ignores direction changes while lean-saturated)")
+    if args.auto != (args.plan is not None) or (args.auto and args.mission):
+        raise ConfigurationError("--auto needs --plan PLAN (and no --mission); GUIDED flights take --mission")
+    if not args.auto and not args.mission:
+        raise ConfigurationError("fly needs --mission (or --auto --plan PLAN)")
     log = args.log or Path("out/fly") / time.strftime("fly-%Y%m%dT%H%M%SZ.csv", time.gmtime())
     tlog = args.tlog or log.with_suffix(".tlog")
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -97,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
                            max_climb_mps=args.max_climb, max_descent_mps=args.max_descent,
                            max_horizontal_mps=max(args.speed, 0.1))
     with open_dem(args) as terrain:
-        mission = load_mission(args.mission)
+        mission = load_mission(args.plan if args.auto else args.mission)
         agl = target_agl_m(args, mission)
         params = controller_params(args, agl)
         from dataclasses import replace
@@ -110,8 +127,16 @@ def run(args: argparse.Namespace) -> int:
                            log_path=log, tlog_path=tlog, heartbeat_timeout_s=args.heartbeat_timeout,
                            arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
-                           max_time_s=args.max_time, speedup=args.speedup, source_system=args.source_system)
-        result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
+                           max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup, source_system=args.source_system,
+                           serve_terrain=args.serve_terrain, terrain_budget_bytes_per_s=args.terrain_budget)
+        if args.auto:
+            from terrafollow.link.auto import fly_auto
+            from terrafollow.planning import DEFAULT_MAX_ITEMS
+
+            result = fly_auto(terrain, mission, config, out=lambda text: print(text, flush=True),
+                              max_items=args.max_items or DEFAULT_MAX_ITEMS)
+        else:
+            result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "
           f"{t.late_mean_s * 1e3:.1f} ms, max {t.late_max_s * 1e3:.1f} ms, {t.overruns} overruns")
