@@ -10,7 +10,7 @@ import sys
 import pytest
 from conftest import shared_file
 
-from terrafollow.cli.main import build_parser, main
+from terrafollow.cli.main import COMMANDS, build_parser, main
 
 
 def _parsers(parser: argparse.ArgumentParser, name: str = "terrafollow"):
@@ -63,6 +63,7 @@ HEAVY = ("rasterio", "matplotlib", "pyproj", "scipy", "pymavlink", "dask", "dist
 # after which it can be made lazy like terrafollow.terrain's and these marks removed (strict: they fail
 # as soon as the command gets light).
 _LINK_EAGER = pytest.mark.xfail(strict=True, reason="terrafollow.link/__init__ imports pymavlink eagerly")
+_LINK_COMMANDS = ("emulate", "fly", "serve-terrain")
 
 
 def _modules_after(code: str) -> dict[str, bool]:
@@ -77,10 +78,8 @@ def test_top_level_help_imports_no_command_module_and_no_numerics():
     assert not any(loaded.values()), loaded        # not even numpy
 
 
-@pytest.mark.parametrize("command", [pytest.param(c, marks=_LINK_EAGER) if c in ("fly", "emulate") else c
-                                     for c in ("check", "dem", "demo", "emulate", "experiment", "fly", "profile",
-                                               "simulate", "tune", "plan", "replay", "report", "export-track",
-                                               "serve-terrain")])
+@pytest.mark.parametrize("command", [pytest.param(c, marks=_LINK_EAGER) if c in _LINK_COMMANDS else c
+                                     for c in COMMANDS])
 def test_command_help_imports_no_heavy_library(command):
     loaded = _modules_after(f"from terrafollow.cli.main import main\ntry:\n    main([{command!r}, '--help'])\n"
                             "except SystemExit:\n    pass")
@@ -92,7 +91,6 @@ def test_command_table_matches_the_command_modules():
     import pkgutil
 
     import terrafollow.cli
-    from terrafollow.cli.main import COMMANDS
 
     modules = {m.name for m in pkgutil.iter_modules(terrafollow.cli.__path__)
                if not m.name.startswith("_") and m.name not in ("main", "common")}

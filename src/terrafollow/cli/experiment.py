@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from terrafollow.analysis.figures import comparison_figure
     from terrafollow.analysis.metrics import ground_contacts
+    from terrafollow.sim.simulator import simulate
 
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
@@ -130,6 +131,7 @@ def _report(args: argparse.Namespace, terrain, setup, flights: list) -> None:
 
 
 def run_modes(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.experiments import write_rows_csv
     from terrafollow.analysis.modes import CONTROLLERS, modes_experiment, modes_markdown
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
