@@ -70,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--pilot-mode", metavar="AT[,MODE]", help="pilot switches to MODE at AT (default LOITER)")
     g.add_argument("--gnss-jump", metavar="AT[,M]", help="reported position jumps M metres east at AT (default 60)")
     g.add_argument("--low-battery", type=float, metavar="AT", help="battery reads 10 %% and warns at AT")
+    g.add_argument("--stuck", type=float, metavar="AT", help="the vehicle ignores setpoints and hovers in place from AT")
+    g.add_argument("--ground-contact", type=float, metavar="AT",
+                   help="the vehicle hits the ground at AT and stays pinned there ('SIM Hit ground' STATUSTEXT)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after this many wall seconds")
     p.set_defaults(func=run)
 
@@ -98,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
         faults["gnss_jump_at_s"], faults["gnss_jump_m"] = _pair(args.gnss_jump, "--gnss-jump", 60.0)
     if args.low_battery is not None:
         faults["low_battery_at_s"] = args.low_battery
+    if args.stuck is not None:
+        faults["stuck_at_s"] = args.stuck
+    if args.ground_contact is not None:
+        faults["ground_at_s"] = args.ground_contact
     terrain = None
     if args.dem:
         from terrafollow.cli.common import open_from_args

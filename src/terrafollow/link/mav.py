@@ -62,19 +62,48 @@ def signing_key(text: str) -> bytes:
     return hashlib.sha256(text.encode("utf-8")).digest()
 
 
-class TLog:
-    """A MAVProxy-style telemetry log: each message as an 8-byte big-endian µs timestamp + raw frame,
-    both directions, so ``mavutil.mavlink_connection(path)`` (MAVExplorer, mavlogdump) reads it."""
+SYNC_INTERVAL_S = 1.0
+"""Flight logs are fsync'ed at most this often (wall s): a power cut loses at most this much."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self._fh = open(path, "wb")
 
-    def write(self, msgbuf: bytes) -> None:
-        self._fh.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + bytes(msgbuf))
-        self._fh.flush()
+class DurableWriter:
+    """Flushes a log file after every record (a ``kill -9`` loses nothing already written: each record
+    reaches the kernel in one ``write``) and fsyncs it every ``SYNC_INTERVAL_S`` and at close (a power
+    cut or kernel crash loses at most that much; SD cards stall on fsync, hence not every record)."""
+
+    def __init__(self, fh) -> None:
+        self.fh = fh
+        self._synced = time.monotonic()
+
+    def record(self, data) -> None:
+        """Write one whole record and push it to the kernel."""
+        self.fh.write(data)
+        self.fh.flush()
+        now = time.monotonic()
+        if now - self._synced >= SYNC_INTERVAL_S:
+            self._synced = now
+            os.fsync(self.fh.fileno())
 
     def close(self) -> None:
-        self._fh.close()
+        if not self.fh.closed:
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
+            self.fh.close()
+
+
+class TLog:
+    """A MAVProxy-style telemetry log: each message as an 8-byte big-endian µs timestamp + raw frame,
+    both directions, so ``mavutil.mavlink_connection(path)`` (MAVExplorer, mavlogdump) reads it.
+    Each record is one ``write`` (timestamp and frame together), so a killed ``fly`` never leaves half."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self._out = DurableWriter(open(path, "wb"))
+
+    def write(self, msgbuf: bytes) -> None:
+        self._out.record(struct.pack(">Q", int(time.time() * 1e6) & ~3) + bytes(msgbuf))
+
+    def close(self) -> None:
+        self._out.close()
 
 
 @dataclass

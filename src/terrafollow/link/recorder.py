@@ -1,14 +1,17 @@
 """The flight log of a real flight: one CSV row per control tick, the simulator's columns
-(:data:`terrafollow.sim.log.COLUMN_NAMES`) then the link's own (:data:`LINK_COLUMNS`), flushed
-row by row so a crash loses at most the row being written.
+(:data:`terrafollow.sim.log.COLUMN_NAMES`) then the link's own (:data:`LINK_COLUMNS`), each row
+one ``write`` flushed at once and the file fsync'ed every second (:class:`~terrafollow.link.mav.DurableWriter`):
+``kill -9`` loses at most the row being written, a power cut at most a second.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
+from terrafollow.link.mav import DurableWriter
 from terrafollow.link.session import Telemetry, mode_name
 from terrafollow.sim.log import COLUMN_NAMES
 
@@ -27,25 +30,30 @@ LINK_COLUMNS: tuple[tuple[str, str], ...] = (
 
 
 class _CsvLog:
-    """Flight log written row by row and flushed, the shared COLUMNS then LINK_COLUMNS."""
+    """Flight log written row by row, each row one durable record: the shared COLUMNS then LINK_COLUMNS."""
 
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = path.open("w", newline="")
-        self._w = csv.writer(self._fh)
-        self._w.writerow(COLUMN_NAMES + tuple(n for n, _ in LINK_COLUMNS))
-        self._fh.flush()
+        self._out = DurableWriter(path.open("wb"))
+        self._line = io.StringIO()
+        self._w = csv.writer(self._line)
+        self._record(COLUMN_NAMES + tuple(n for n, _ in LINK_COLUMNS))
+
+    def _record(self, values) -> None:
+        self._line.seek(0)
+        self._line.truncate()
+        self._w.writerow(values)
+        self._out.record(self._line.getvalue().encode("utf-8"))
 
     def write(self, row: dict[str, object]) -> None:
         values = []
         for name in COLUMN_NAMES + tuple(n for n, _ in LINK_COLUMNS):
             v = row.get(name, math.nan)
             values.append(f"{v:.9g}" if isinstance(v, float) else v)
-        self._w.writerow(values)
-        self._fh.flush()
+        self._record(values)
 
     def close(self) -> None:
-        self._fh.close()
+        self._out.close()
 
 
 class FlightRecorder:

@@ -180,6 +180,9 @@ class Session:
                     kind = "ArduPilot" if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else f"autopilot {msg.autopilot}"
                     self.out(f"heartbeat from system {self.ep.target_system} ({kind}, MAV_TYPE {msg.type}), "
                              f"mode {mode_name(self.tel.mode)}, {'armed' if self.tel.armed else 'disarmed'}")
+                    if cfg.signing_key is None and self.ep.conn.mav.signing.sig_count > 0:
+                        raise LinkError("the autopilot signs its MAVLink messages (MAVLink 2 signing) and ignores "
+                                        "unsigned commands: give its key with --signing-key")
                     if msg.autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
                         raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"autopilot type {msg.autopilot} is not ArduPilot: "
                                                                  "mode numbers and GUIDED behaviour would differ")
