@@ -160,3 +160,20 @@ def test_signed_flight_ignores_unsigned_and_wrongly_signed_injected_commands(tmp
     # only fly's own setpoints arrived (one per tick, the final zero maybe still in flight at the end)
     assert emu.setpoints_ignored == 0 and result.timing.ticks - 2 <= emu.setpoints_received <= result.timing.ticks + 1
     assert_clearance_kept(emu)
+
+
+def test_short_soak_on_a_lossy_link_with_periodic_drops(tmp_path):
+    """benchmarks/soak_fly.py's flight, 150 vehicle s with a 3 s link drop every 50 s (the benchmark:
+    an hour, every 10 minutes), 5 % loss and 100 ms delay: ends only by its time limit, never
+    below the clearance, one log row per control tick."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "soak_fly.py"
+    spec = importlib.util.spec_from_file_location("soak_fly", path)
+    soak_fly = sys.modules["soak_fly"] = importlib.util.module_from_spec(spec)  # dataclasses look it up
+    spec.loader.exec_module(soak_fly)
+    result = soak_fly.soak(vehicle_s=150.0, speedup=6.0, drop_every_s=50.0, out_dir=tmp_path)
+    assert result.passed, "\n".join(result.lines())
+    assert result.link_drops == 2 and result.hold_rows >= 2 * 5   # each drop held >= 1 s of ticks
+    assert result.distance_m > 0.6 * soak_fly.SPEED_MPS * 150.0

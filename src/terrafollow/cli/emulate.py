@@ -66,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--loss", type=float, default=0.0, metavar="FRACTION", help="drop this share of messages both ways")
     g.add_argument("--delay", type=float, default=0.0, metavar="S", help="delay every outgoing message")
     g.add_argument("--link-drop", metavar="AT[,FOR]", help="drop all traffic from AT for FOR seconds (default: for good)")
+    g.add_argument("--link-drop-every", type=float, metavar="S", help="repeat the --link-drop window every S seconds")
     g.add_argument("--freeze", metavar="AT[,FOR]", help="repeat the same GLOBAL_POSITION_INT from AT for FOR seconds")
     g.add_argument("--pilot-mode", metavar="AT[,MODE]", help="pilot switches to MODE at AT (default LOITER)")
     g.add_argument("--gnss-jump", metavar="AT[,M]", help="reported position jumps M metres east at AT (default 60)")
@@ -90,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     faults: dict[str, object] = {"loss_fraction": args.loss, "delay_s": args.delay}
     if args.link_drop:
         faults["link_drop_at_s"], faults["link_drop_for_s"] = _pair(args.link_drop, "--link-drop", math.inf)
+    if args.link_drop_every is not None:
+        faults["link_drop_every_s"] = args.link_drop_every
     if args.freeze:
         faults["freeze_at_s"], faults["freeze_for_s"] = _pair(args.freeze, "--freeze", math.inf)
     if args.pilot_mode:

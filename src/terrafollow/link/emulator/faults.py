@@ -27,7 +27,8 @@ class Faults:
 
     loss_fraction: each message, either way, is dropped with this probability.
     delay_s: every outgoing message is delayed by this long.
-    link_drop_at_s / link_drop_for_s: nothing goes either way during this window.
+    link_drop_at_s / link_drop_for_s: nothing goes either way during this window; with
+        ``link_drop_every_s`` the window repeats with that period (a radio fading every few minutes).
     freeze_at_s / freeze_for_s: GLOBAL_POSITION_INT repeats the same content (same time_boot_ms).
     pilot_mode_at_s / pilot_mode: the pilot switches to this mode (RC mode switch).
     gnss_jump_at_s / gnss_jump_m: the reported position jumps this far east and stays offset.
@@ -43,6 +44,7 @@ class Faults:
     delay_s: float = 0.0
     link_drop_at_s: float | None = None
     link_drop_for_s: float = math.inf
+    link_drop_every_s: float | None = None
     freeze_at_s: float | None = None
     freeze_for_s: float = math.inf
     pilot_mode_at_s: float | None = None
@@ -60,13 +62,20 @@ class Faults:
             raise ConfigurationError(f"fault loss_fraction must be in [0, 1), got {self.loss_fraction!r}")
         if not self.delay_s >= 0:
             raise ConfigurationError(f"fault delay_s must be >= 0, got {self.delay_s!r}")
+        if self.link_drop_every_s is not None and not self.link_drop_for_s < self.link_drop_every_s:
+            raise ConfigurationError(f"fault link drops of {self.link_drop_for_s} s cannot repeat every "
+                                     f"{self.link_drop_every_s} s")
         if self.pilot_mode.upper() not in COPTER_MODES:
             raise ConfigurationError(f"fault pilot_mode {self.pilot_mode!r} is not an ArduCopter mode")
 
 
-def in_window(at_s: float | None, length_s: float, t_s: float | None) -> bool:
-    """Whether mission time ``t_s`` (None before the first setpoint) lies in [at_s, at_s + length_s)."""
-    return at_s is not None and t_s is not None and at_s <= t_s < at_s + length_s
+def in_window(at_s: float | None, length_s: float, t_s: float | None, every_s: float | None = None) -> bool:
+    """Whether mission time ``t_s`` (None before the first setpoint) lies in [at_s, at_s + length_s),
+    or with ``every_s`` in one of its repetitions [at_s + k every_s, at_s + k every_s + length_s)."""
+    if at_s is None or t_s is None or t_s < at_s:
+        return False
+    since = t_s - at_s if every_s is None else (t_s - at_s) % every_s
+    return since < length_s
 
 
 class FaultInjector:

@@ -45,7 +45,7 @@ class Wire:
 
     def _dropped(self) -> bool:
         f = self.config.faults
-        if in_window(f.link_drop_at_s, f.link_drop_for_s, self.copter.mission_time_s):
+        if in_window(f.link_drop_at_s, f.link_drop_for_s, self.copter.mission_time_s, f.link_drop_every_s):
             return True
         return bool(f.loss_fraction) and self._rng.random() < f.loss_fraction
 
