@@ -114,8 +114,10 @@ def soak(vehicle_s: float = 3600.0, speedup: float = 15.0, drop_every_s: float =
     port = _free_port()
     faults = Faults(loss_fraction=loss, delay_s=delay_s, link_drop_at_s=drop_every_s, link_drop_for_s=drop_for_s,
                     link_drop_every_s=drop_every_s, seed=seed)
+    # the soak is about the link, not endurance: a battery for the hour (the default 5 Ah lasts ~8 min)
     cfg = EmulatorConfig(listen=f"tcpin:127.0.0.1:{port}", home_lat_deg=ORIGIN[0], home_lon_deg=ORIGIN[1],
-                         home_alt_m=terrain.height_m(*ORIGIN), speedup=speedup, airborne_agl_m=AGL_M, faults=faults)
+                         home_alt_m=terrain.height_m(*ORIGIN), speedup=speedup, airborne_agl_m=AGL_M, faults=faults,
+                         params={"BATT_CAPACITY": 60000.0})
     cmd = [sys.executable, "-c", "import sys; from terrafollow.cli.main import main; sys.exit(main(sys.argv[1:]))",
            "fly", "--connect", f"tcp:127.0.0.1:{port}", "--dem", "builtin", "--mission", str(mission),
            "--agl", f"{AGL_M:g}", "--speed", f"{SPEED_MPS:g}", "--speedup", f"{speedup:g}",

@@ -82,7 +82,7 @@ def controller(**kw) -> ControllerParams:
 
 
 def run_flight(tmp_path, terrain, mission_path, *, faults=Faults(), airborne_agl_m=AGL_M, start_en=(0.0, 0.0),
-               emu_kwargs=None, udp=False, preflight=None, **fly_kwargs):
+               emu_kwargs=None, udp=False, preflight=None, status=None, **fly_kwargs):
     """Fly ``mission_path`` against a fresh emulator; returns (FlyResult, Emulator, FlightLog or None, output lines).
 
     TCP as with SITL (emulator listens, fly connects), or with ``udp`` as with a telemetry radio
@@ -101,7 +101,8 @@ def run_flight(tmp_path, terrain, mission_path, *, faults=Faults(), airborne_agl
                tlog_path=tmp_path / "fly.tlog", heartbeat_timeout_s=10.0)
     cfg.update(fly_kwargs)
     with emu:
-        result = fly(terrain, load_mission(mission_path), FlyConfig(**cfg), out=lines.append, preflight=preflight)
+        result = fly(terrain, load_mission(mission_path), FlyConfig(**cfg), out=lines.append, preflight=preflight,
+                     status=status)
     log = FlightLog.read_csv(cfg["log_path"]) if result.rows else None
     return result, emu, log, lines
 

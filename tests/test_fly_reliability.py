@@ -177,3 +177,22 @@ def test_short_soak_on_a_lossy_link_with_periodic_drops(tmp_path):
     assert result.passed, "\n".join(result.lines())
     assert result.link_drops == 2 and result.hold_rows >= 2 * 5   # each drop held >= 1 s of ticks
     assert result.distance_m > 0.6 * soak_fly.SPEED_MPS * 150.0
+
+
+def test_fly_logs_status_lines_from_start_to_mission_complete(tmp_path, terrain, two_legs):  # noqa: F811
+    import io
+
+    from test_fly import run_flight
+
+    from terrafollow.link import EXIT_COMPLETE
+    from terrafollow.link.status import StatusDisplay
+
+    out = io.StringIO()  # not a TTY: plain lines
+    result, _, log, _ = run_flight(tmp_path, terrain, two_legs, status=StatusDisplay(out))
+    assert result.exit_code == EXIT_COMPLETE, result.reason
+    lines = [line for line in out.getvalue().splitlines() if line.startswith("status: ")]
+    assert len(lines) >= log.t_s[-1] / 10.0
+    done = [float(line.split(" % ")[0].split()[-1]) for line in lines]
+    # progress only grows (to within the leg projection's noise at the corner), ends inside the
+    # acceptance radius (2 m of 330 m) of the last waypoint
+    assert np.all(np.diff(done) > -1.0) and done[-1] > 98.5 and "complete" in lines[-1], done

@@ -6,12 +6,15 @@ pre-flight check (refuses an unsafe mission unless --force), then takes over a v
 flying in GUIDED, or with --takeoff switches to GUIDED, arms (retrying while pre-arm checks
 fail) and takes off to the wanted height. It streams velocity setpoints every 200 ms from the
 terrain-following controller. The pilot always wins: any mode change away from GUIDED stops
-terrafollow at once. Writes a flight-log CSV (flushed every row) and a .tlog of the session.
+terrafollow at once. Writes a flight-log CSV (flushed every row) and a .tlog of the session. On a
+terminal one status line (progress, AGL, error, speeds, link age, controller state) is redrawn
+live; otherwise a status line is logged every 10 s and on every change of state.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -83,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     from terrafollow.link.config import FlyConfig
     from terrafollow.link.fly import fly
     from terrafollow.link.mav import signing_key
+    from terrafollow.link.status import StatusDisplay
     from terrafollow.mission import load_mission
 
     if not args.dem:
@@ -116,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
                            max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup,
                            source_system=args.source_system)
-        result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
+        display = StatusDisplay(sys.stdout)
+        result = fly(terrain, mission, config, out=display.message, status=display)
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "
           f"{t.late_mean_s * 1e3:.1f} ms, max {t.late_max_s * 1e3:.1f} ms, {t.overruns} overruns")

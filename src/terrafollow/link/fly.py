@@ -34,19 +34,21 @@ from terrafollow.link.session import Printer, Session, mode_name
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
-from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
+from terrafollow.link.status import Status, StatusDisplay
+from terrafollow.link.watchdog import ProgressWatchdog, along_route_m, progress_bound_s
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
 
 def fly(terrain, mission, config: FlyConfig, out: Printer = print,
-        preflight: Callable[..., object] | None = None) -> FlyResult:
+        preflight: Callable[..., object] | None = None, status: StatusDisplay | None = None) -> FlyResult:
     """Fly ``mission`` over ``terrain`` (a :class:`~terrafollow.terrain.Terrain`) on the autopilot at
     ``config.connect``; returns how it ended. Never raises for link or vehicle trouble: those end
-    with an exit code; bad input raises a TerrafollowError before anything is sent."""
+    with an exit code; bad input raises a TerrafollowError before anything is sent. ``status``
+    shows each control tick (:mod:`~terrafollow.link.status`; None: nothing)."""
     if preflight is None:
         from terrafollow.safety.preflight import check_mission as preflight
-    runner = _Flight(terrain, mission, config, out, preflight)
+    runner = _Flight(terrain, mission, config, out, preflight, status)
     return runner.run()
 
 
@@ -54,13 +56,16 @@ class _Flight:
     """One flight: set-up against the vehicle, then the control loop, composed of a session, a
     command stream, a supervisor and a recorder."""
 
-    def __init__(self, terrain, mission, config: FlyConfig, out: Printer, preflight) -> None:
+    def __init__(self, terrain, mission, config: FlyConfig, out: Printer, preflight,
+                 status: StatusDisplay | None = None) -> None:
         self.terrain = terrain
         self.mission = mission
         self.config = config
         self.out = out
         self.preflight = preflight
+        self.status = status
         self.frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
+        self.route = Route.from_mission(mission, self.frame)
         self.session = Session(config, out)
         self.stream = CommandStream(self.session, config.controller.period_s)
         self.recorder = FlightRecorder(config.controller.period_s, config.altitude_source)
@@ -87,6 +92,8 @@ class _Flight:
         except LinkError as exc:
             code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
         finally:
+            if self.status is not None:
+                self.status.close()
             self.recorder.close()
             if self.session.ep is not None:
                 self.session.ep.close()
@@ -180,13 +187,22 @@ class _Flight:
 
     def _write(self, row: dict, w_start: float) -> None:
         self.recorder.write(row, *self.stream.finish_tick(w_start))
+        if self.status is not None:
+            wp = int(row.get("waypoint_index", 0))
+            state = str(row["state"]) + (" (stopped to climb/descend)" if row.get("horizontal_stop") else "")
+            self.status.tick(Status(
+                t_s=float(row["t_s"]), waypoint=wp, waypoints=len(self.route.waypoints_m),
+                along_m=along_route_m(self.route, wp, float(row["east_m"]), float(row["north_m"])),
+                route_m=self.route.length_m, agl_m=float(row["agl_m"]), error_m=float(row["error_m"]),
+                speed_mps=math.hypot(float(row["v_east_mps"]), float(row["v_north_mps"])),
+                speed_cmd_mps=math.hypot(float(row["v_cmd_east_mps"]), float(row["v_cmd_north_mps"])),
+                v_up_mps=float(row["v_up_mps"]), link_age_s=float(row["telemetry_age_s"]), state=state))
 
     def _control_loop(self) -> None:
         s, stream = self.session, self.stream
-        ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
-                                          self.terrain.local_ground(self.frame), n=1)
+        ctrl = TerrainFollowingController(self.controller_params, self.route, self.terrain.local_ground(self.frame), n=1)
         sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
-        watchdog = ProgressWatchdog(ctrl.route, self._progress_bound_s())
+        watchdog = ProgressWatchdog(self.route, self._progress_bound_s())
         sup.checks += [watchdog.ground_contact, watchdog.on_ground]
         sup.command_checks.append(watchdog.no_progress)
         t0 = stream.start()
