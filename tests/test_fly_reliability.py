@@ -74,25 +74,34 @@ def test_kill_9_mid_flight_leaves_a_log_and_tlog_that_read_to_the_end(tmp_path, 
     assert len(flown.t_s) >= rows_before_kill and np.all(np.diff(flown.t_s) > 0)
 
 
-def test_flight_logs_are_fsynced_every_second(tmp_path, monkeypatch):
-    """A power cut loses at most SYNC_INTERVAL_S of log."""
+def test_flight_logs_are_fsynced_in_the_background_never_blocking_a_row(tmp_path, monkeypatch):
+    """A power cut loses at most SYNC_INTERVAL_S of log; a slow fsync (a busy disk, an SD card)
+    never delays the control loop's row."""
     from terrafollow.link import mav
     from terrafollow.link.recorder import FlightRecorder
     from terrafollow.link.session import Telemetry
 
     synced = []
-    monkeypatch.setattr(mav.os, "fsync", lambda fd: synced.append(time.monotonic()))
-    clock = iter(np.arange(0.0, 100.0, 0.2))
-    monkeypatch.setattr(mav.time, "monotonic", lambda: float(next(clock)))
+
+    def slow_fsync(fd: int) -> None:
+        synced.append(time.monotonic())
+        time.sleep(0.3)
+
+    monkeypatch.setattr(mav.os, "fsync", slow_fsync)
+    monkeypatch.setattr(mav, "SYNC_INTERVAL_S", 0.05)
     rec = FlightRecorder(0.2, "relative")
     rec.open(tmp_path / "f.csv")
     tel = Telemetry(lat_deg=32.9, lon_deg=-98.1, amsl_alt_m=340.0, relative_alt_m=40.0, v_ned_mps=(0.0, 1.0, 0.0))
-    for i in range(50):  # 10 s of rows at 5 Hz
+    slowest = 0.0
+    for i in range(40):  # 1.6 s of rows at 25 Hz
+        t0 = time.monotonic()
         rec.write(rec.row(tel, 0.2 * i, 0.0, 0.2 * i, 340.0, 300.0, 0.05), 0.0, 0.001)
-    rec.close()
-    gaps = np.diff(synced)
-    assert len(synced) >= 9 and gaps.max() <= mav.SYNC_INTERVAL_S + 0.2 + 1e-9
-    assert len(FlightLog.read_csv(tmp_path / "f.csv").t_s) == 50
+        slowest = max(slowest, time.monotonic() - t0)
+        time.sleep(0.04)
+    assert slowest < 0.1                                  # never waited for a 0.3 s fsync
+    assert len(synced) >= 3 and max(np.diff(synced)) < 0.3 + 0.05 + 0.1
+    rec.close()                                           # and a last one at close
+    assert len(FlightLog.read_csv(tmp_path / "f.csv").t_s) == 40
 
 
 def test_signed_vehicle_refuses_fly_without_the_key(tmp_path, terrain, two_legs):  # noqa: F811

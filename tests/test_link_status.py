@@ -12,9 +12,9 @@ class Tty(io.StringIO):
         return True
 
 
-def status(t_s: float, state: str = "follow") -> Status:
+def status(t_s: float, state: str = "follow", detail: str = "") -> Status:
     return Status(t_s=t_s, waypoint=2, waypoints=4, along_m=1500.0, route_m=6000.0, agl_m=39.4, error_m=0.6,
-                  speed_mps=7.9, speed_cmd_mps=8.0, v_up_mps=0.3, link_age_s=0.1, state=state)
+                  speed_mps=7.9, speed_cmd_mps=8.0, v_up_mps=0.3, link_age_s=0.1, state=state, detail=detail)
 
 
 def test_status_line_shows_progress_height_error_speeds_link_and_state():
@@ -41,8 +41,8 @@ def test_on_a_tty_one_line_is_redrawn_and_messages_do_not_overwrite_it():
 def test_elsewhere_a_log_line_every_10_s_and_on_each_change_of_state():
     out = io.StringIO()
     d = StatusDisplay(out)
-    for k in range(150):                              # 30 s at 5 Hz, a hold from 14 s to 15 s
-        d.tick(status(0.2 * k, "hold" if 70 <= k < 75 else "follow"))
+    for k in range(150):  # 30 s at 5 Hz, a hold from 14 s to 15 s; horizontal stops flicker (not logged)
+        d.tick(status(0.2 * k, "hold" if 70 <= k < 75 else "follow", "stopped to climb/descend" if k % 3 else ""))
     lines = out.getvalue().splitlines()
     assert all(line.startswith("status: t ") for line in lines) and "\r" not in out.getvalue()
     assert [float(line.split()[2]) for line in lines] == [0.0, 10.0, 14.0, 15.0, 25.0]

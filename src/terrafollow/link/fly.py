@@ -30,7 +30,7 @@ from terrafollow.link.outcome import (
     EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult,
 )
 from terrafollow.link.recorder import FlightRecorder
-from terrafollow.link.session import Printer, Session, mode_name
+from terrafollow.link.session import Printer, Session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
@@ -189,19 +189,19 @@ class _Flight:
         self.recorder.write(row, *self.stream.finish_tick(w_start))
         if self.status is not None:
             wp = int(row.get("waypoint_index", 0))
-            state = str(row["state"]) + (" (stopped to climb/descend)" if row.get("horizontal_stop") else "")
             self.status.tick(Status(
                 t_s=float(row["t_s"]), waypoint=wp, waypoints=len(self.route.waypoints_m),
                 along_m=along_route_m(self.route, wp, float(row["east_m"]), float(row["north_m"])),
                 route_m=self.route.length_m, agl_m=float(row["agl_m"]), error_m=float(row["error_m"]),
                 speed_mps=math.hypot(float(row["v_east_mps"]), float(row["v_north_mps"])),
                 speed_cmd_mps=math.hypot(float(row["v_cmd_east_mps"]), float(row["v_cmd_north_mps"])),
-                v_up_mps=float(row["v_up_mps"]), link_age_s=float(row["telemetry_age_s"]), state=state))
+                v_up_mps=float(row["v_up_mps"]), link_age_s=float(row["telemetry_age_s"]), state=str(row["state"]),
+                detail="stopped to climb/descend" if row.get("horizontal_stop") else str(row.get("limit", ""))))
 
     def _control_loop(self) -> None:
         s, stream = self.session, self.stream
         ctrl = TerrainFollowingController(self.controller_params, self.route, self.terrain.local_ground(self.frame), n=1)
-        sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
+        sup = self.supervisor = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
         watchdog = ProgressWatchdog(self.route, self._progress_bound_s())
         sup.checks += [watchdog.ground_contact, watchdog.on_ground]
         sup.command_checks.append(watchdog.no_progress)
@@ -273,10 +273,11 @@ class _Flight:
             if fresh and alt < safe_alt - 0.5:
                 v_up = min(self.limits.max_climb_mps, max(self.limits.clearance_climb_mps, 0.5 * (safe_alt - alt)))
             stream.send(0.0, 0.0, v_up)
-            row = dict(self.recorder.last_row)
-            row.update(t_s=float(row.get("t_s", 0.0)) + period, alt_m=float(alt), v_cmd_east_mps=0.0,
-                       v_cmd_north_mps=0.0, v_cmd_up_mps=v_up, state="stop", limit=stop.reason[:60],
-                       telemetry_age_s=float(s.now() - s.tel.position_t), mode=mode_name(s.tel.mode))
+            tel = s.tel
+            east, north = (float(v) for v in self.frame.to_local(tel.lat_deg, tel.lon_deg))
+            row = self.recorder.row(tel, float(self.recorder.last_row.get("t_s", 0.0)) + period, east, north, alt,
+                                    self.supervisor.ground_under(east, north), s.now() - tel.position_t)
+            row.update(v_cmd_up_mps=v_up, state="stop", limit=stop.reason[:60])
             self._write(row, w_start)
         if stop.land:
             land(stream, stop.reason)

@@ -11,6 +11,7 @@ import hashlib
 import os
 import re
 import struct
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -63,28 +64,41 @@ def signing_key(text: str) -> bytes:
 
 
 SYNC_INTERVAL_S = 1.0
-"""Flight logs are fsync'ed at most this often (wall s): a power cut loses at most this much."""
+"""Flight logs are fsync'ed this often (wall s) while written: a power cut loses at most this much."""
 
 
 class DurableWriter:
-    """Flushes a log file after every record (a ``kill -9`` loses nothing already written: each record
-    reaches the kernel in one ``write``) and fsyncs it every ``SYNC_INTERVAL_S`` and at close (a power
-    cut or kernel crash loses at most that much; SD cards stall on fsync, hence not every record)."""
+    """A log file written one whole record at a time, flushed to the kernel at once (``kill -9`` of
+    ``fly`` loses nothing already written: each record reaches the kernel in one ``write``), and
+    fsync'ed every ``SYNC_INTERVAL_S`` by a background thread and at close (a power cut or kernel
+    crash loses at most that much). fsync stays off the control loop: on a busy disk or an SD card
+    it can block for hundreds of milliseconds."""
 
     def __init__(self, fh) -> None:
         self.fh = fh
-        self._synced = time.monotonic()
+        self._dirty = threading.Event()
+        self._closing = threading.Event()
+        self._syncer = threading.Thread(target=self._sync_loop, name="terrafollow-log-sync", daemon=True)
+        self._syncer.start()
 
     def record(self, data) -> None:
         """Write one whole record and push it to the kernel."""
         self.fh.write(data)
         self.fh.flush()
-        now = time.monotonic()
-        if now - self._synced >= SYNC_INTERVAL_S:
-            self._synced = now
-            os.fsync(self.fh.fileno())
+        self._dirty.set()
+
+    def _sync_loop(self) -> None:
+        while not self._closing.wait(SYNC_INTERVAL_S):
+            if self._dirty.is_set():
+                self._dirty.clear()
+                try:
+                    os.fsync(self.fh.fileno())
+                except (OSError, ValueError):  # the disk went away: the writes themselves will say so
+                    return
 
     def close(self) -> None:
+        self._closing.set()
+        self._syncer.join()
         if not self.fh.closed:
             self.fh.flush()
             os.fsync(self.fh.fileno())

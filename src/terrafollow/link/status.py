@@ -18,7 +18,8 @@ from typing import TextIO
 class Status:
     """One tick as the operator sees it: mission time s, waypoint targeted / count, route flown and
     total m, height above the DEM m, tracking error m, ground and commanded speed m/s, vertical
-    speed m/s, telemetry age s, controller state ("follow", "hold", "stop", "complete", and why)."""
+    speed m/s, telemetry age s, controller state ("follow", "hold", "stop", "complete") and a detail
+    shown with it (e.g. the horizontal stop to climb) that changes too often to log each change."""
 
     t_s: float
     waypoint: int
@@ -32,13 +33,15 @@ class Status:
     v_up_mps: float
     link_age_s: float
     state: str
+    detail: str = ""
 
     def line(self) -> str:
         done = 100.0 * max(self.along_m, 0.0) / self.route_m if self.route_m > 0 else 100.0
         return (f"t {self.t_s:7.1f} s  WP {self.waypoint}/{self.waypoints - 1}  {done:5.1f} % "
                 f"({max(self.along_m, 0.0) / 1000:.2f}/{self.route_m / 1000:.2f} km)  AGL {self.agl_m:6.1f} m  "
                 f"err {self.error_m:+5.1f} m  v {self.speed_mps:4.1f}/{self.speed_cmd_mps:4.1f} m/s  "
-                f"up {self.v_up_mps:+4.1f} m/s  link {self.link_age_s:4.1f} s  {self.state}")
+                f"up {self.v_up_mps:+4.1f} m/s  link {self.link_age_s:4.1f} s  {self.state}"
+                + (f" ({self.detail})" if self.detail else ""))
 
 
 class StatusDisplay:
