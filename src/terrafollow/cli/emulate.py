@@ -42,6 +42,16 @@ def parse_params(items: list[str]) -> dict[str, float]:
     return out
 
 
+def _terrain_mission(args: argparse.Namespace) -> tuple[tuple[float, float], ...]:
+    if args.terrain_mission is None:
+        return ()
+    if args.terrain_spacing is None:
+        raise ConfigurationError("--terrain-mission needs --terrain-spacing (AP_Terrain emulation)")
+    from terrafollow.mission import load_mission
+
+    return tuple((w.lat_deg, w.lon_deg) for w in load_mission(args.terrain_mission).waypoints)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="run a MAVLink vehicle emulator (ArduCopter GUIDED subset) to try `fly`",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -49,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pymavlink URL: udpout:HOST:PORT sends to a GCS, tcpin:HOST:PORT waits like SITL (%(default)s)")
     p.add_argument("--home", required=True, metavar="LAT,LON", help="home / start position, WGS84 degrees")
     p.add_argument("--home-alt", type=float, metavar="M", help="ground height at home, m AMSL (default: from --dem, else 0)")
-    p.add_argument("--dem", nargs="+", metavar="PATH",
+    p.add_argument("--dem", nargs="+", action="extend", metavar="PATH",
                    help="DEM files (or 'builtin'): ground height for home and touchdown (default: flat at --home-alt)")
     p.add_argument("--vertical-datum", default=None, help="vertical datum of DEM files that do not state it")
     p.add_argument("--speedup", type=float, default=1.0, help="vehicle seconds per wall second; fly needs the same --speedup (%(default)s)")
@@ -62,6 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help=f"ArduPilot parameter override, ArduPilot units; known: {', '.join(sorted(ARDUCOPTER_DEFAULTS))}")
     p.add_argument("--signing-key", metavar="HEX|PASSPHRASE", help="MAVLink 2 signing: reject unsigned messages")
+    p.add_argument("--terrain-spacing", type=int, metavar="M",
+                   help="emulate AP_Terrain with this TERRAIN_SPACING: ask the ground station for terrain "
+                        "(TERRAIN_REQUEST at 1 Hz, TERRAIN_REPORT), e.g. from `terrafollow serve-terrain`")
+    p.add_argument("--terrain-mission", metavar="PATH",
+                   help="with --terrain-spacing: a mission already on board, whose waypoints AP_Terrain prefetches "
+                        "terrain for until one is uploaded")
     g = p.add_argument_group("fault injection (times: vehicle s after the first velocity setpoint)")
     g.add_argument("--loss", type=float, default=0.0, metavar="FRACTION", help="drop this share of messages both ways")
     g.add_argument("--delay", type=float, default=0.0, metavar="S", help="delay every outgoing message")
@@ -122,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
                                 position_delay_s=args.position_delay,
                                 params=parse_params(args.param), airborne_agl_m=args.airborne,
                                 signing_key=signing_key(args.signing_key) if args.signing_key else None,
-                                faults=Faults(**faults))
+                                faults=Faults(**faults), terrain_spacing_m=args.terrain_spacing,
+                                terrain_mission=_terrain_mission(args))
         ground = terrain.height_m if terrain is not None else None
         emu = Emulator(config, ground=ground)
         print(f"emulating ArduCopter (system 1) on {args.listen}, home {home_lat:.7f}, {home_lon:.7f} at "

@@ -31,6 +31,7 @@ from terrafollow.link.outcome import (
 )
 from terrafollow.link.recorder import FlightRecorder
 from terrafollow.link.session import Printer, Session
+from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
@@ -74,12 +75,16 @@ class _Flight:
         self.reach_mps = math.nan
         self.ground_home_m = math.nan
         self.limits = config.limits
+        self.terrain_service = None
 
     # -------------------------------------------------------------- top level
     def run(self) -> FlyResult:
         code, reason = EXIT_COMPLETE, "mission complete"
         try:
             self.session.connect()
+            if self.config.serve_terrain:
+                self.terrain_service = attach_to_session(self.session, self.terrain,
+                                                         self.config.terrain_budget_bytes_per_s, self.out)
             self._prepare()
             self._control_loop()
             if self.config.land:
@@ -97,6 +102,8 @@ class _Flight:
             self.recorder.close()
             if self.session.ep is not None:
                 self.session.ep.close()
+        if self.terrain_service is not None:
+            self.out(self.terrain_service.summary())
         self.out(f"terrafollow fly: exit {code}: {reason}")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, self.speed_mps,
                          self.config.log_path, self.config.tlog_path)

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from terrafollow.errors import MissionError
 
+# The largest mission document read (a file, or the KML inside a KMZ): a survey .plan or a long GPX
+# track is a few MB; parsing holds several times the document in memory, so this bounds that too.
+MAX_DOCUMENT_BYTES = 64 << 20
+
 
 def _line_of(data: bytes, offset: int) -> int:
     return data.count(b"\n", 0, offset) + 1
@@ -32,3 +36,8 @@ def parse_float(text: str, what: str, path: str, location: str, decimal_comma: b
         return float(text.replace(",", ".") if decimal_comma else text)
     except ValueError:
         raise MissionError(f"{what} {text!r} is not a number", path=path, location=location) from None
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) as one space: a name fit for a one-line message."""
+    return " ".join(text.split())

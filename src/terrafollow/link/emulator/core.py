@@ -18,8 +18,10 @@ from terrafollow.link.emulator.copter import EmulatedCopter, TruthSample
 from terrafollow.link.emulator.dispatch import Dispatcher
 from terrafollow.link.emulator.faults import FaultInjector
 from terrafollow.link.emulator.guided import GuidedCommands
+from terrafollow.link.emulator.mission import MissionProtocol
 from terrafollow.link.emulator.params import ParameterService
 from terrafollow.link.emulator.streams import TelemetryStreams
+from terrafollow.link.emulator.terrain import TerrainProtocol
 from terrafollow.link.emulator.wire import Wire
 
 
@@ -40,9 +42,16 @@ class Emulator:
         self.streams = TelemetryStreams(self.copter, self.faults, self.wire, rng)
         self.guided = GuidedCommands(self.copter, self.wire)
         self.dispatcher = Dispatcher(self.wire)
-        for handler in (self.guided, ParameterService(self.copter, self.wire), self.streams):
+        self.mission = MissionProtocol(self.copter, self.wire)
+        for handler in (self.guided, ParameterService(self.copter, self.wire), self.streams, self.mission):
             handler.install(self.dispatcher)
-        self.step_hooks: list[Callable[[], None]] = [self.faults.tick]
+        self.step_hooks: list[Callable[[], None]] = [self.faults.tick, self.mission.tick]
+        self.terrain: TerrainProtocol | None = None
+        if config.terrain_spacing_m is not None:
+            self.terrain = TerrainProtocol(self.copter, self.wire, self.streams, config.terrain_spacing_m,
+                                           self.mission, config.terrain_mission)
+            self.terrain.install(self.dispatcher)
+            self.step_hooks.append(self.terrain.tick)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.error: Exception | None = None
