@@ -18,8 +18,10 @@
    disarm before the mission's landing: exit 11, nothing more is sent); telemetry lost: exit 12, the
    autopilot's failsafe is in charge; height above the DEM below ``limits.min_clearance_m``, a GNSS
    jump, ground off the DEM (under the vehicle or within stopping distance): BRAKE (LOITER if
-   refused) and exit 13 (the clearance is not checked during the plan's own final RTL / LAND); low
-   battery: LAND and exit 13;
+   refused) and exit 13 (the clearance is not checked during the plan's own final RTL / LAND); the
+   progress watchdog (:mod:`~terrafollow.link.watchdog`: no progress along the planned legs, landed
+   state ON_GROUND before the plan's own landing, a crash / ground-contact STATUSTEXT): the same
+   stop, exit 13; low battery: LAND and exit 13;
 6. complete when the last waypoint is reached (the vehicle then holds in AUTO), or, when the plan
    ends with RTL or LAND, when the vehicle has landed and disarmed.
 """
@@ -32,6 +34,7 @@ from dataclasses import replace
 import numpy as np
 
 from terrafollow.errors import ConfigurationError, LinkError
+from terrafollow.control import Route
 from terrafollow.geodesy import LocalFrame
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
 from terrafollow.link.config import FlyConfig
@@ -47,7 +50,9 @@ from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
+from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
 from terrafollow.planning import DEFAULT_MAX_ITEMS, PlanError, check_legs
+from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.planning.items import MAV_FRAME_GLOBAL_TERRAIN_ALT, items_from_mission
 from terrafollow.planning.planner import (
     MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
@@ -221,8 +226,14 @@ class _AutoFlight:
 
     def _monitor(self) -> str:
         s, stream, cfg = self.session, self.stream, self.config
-        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle)
-        checks = [sup.gnss_jump, sup.dem_under_vehicle, sup.dem_ahead, self._clearance, sup.battery]
+        reach = float(max_level_speed_mps(self.vehicle, s.tel.amsl_alt_m))
+        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle, reach)
+        speed = min(s.tel.params.get("WPNAV_SPEED", ARDUCOPTER_DEFAULTS["WPNAV_SPEED"]) / 100.0, reach)
+        watchdog = ProgressWatchdog(Route(self.wp_en), cfg.progress_timeout_s or progress_bound_s(
+            speed, self.vehicle.wpnav_accel_mps2, cfg.telemetry_hold_s))
+        checks = [sup.gnss_jump, sup.dem_under_vehicle, sup.dem_ahead, self._clearance, sup.battery,
+                  watchdog.ground_contact, self._unless_landing(watchdog.on_ground),
+                  self._unless_landing(lambda sample: watchdog.stalled(sample, self._leg(), vertical_phase=False))]
         t0 = stream.start()
         while True:
             w_start = stream.wait_tick()
@@ -268,11 +279,18 @@ class _AutoFlight:
         if not tel.armed:
             raise FlightStop(EXIT_PILOT_TAKEOVER, "vehicle disarmed before the mission ended")
 
+    def _landing(self) -> bool:
+        """In the plan's own RTL / LAND at the end."""
+        cur = self.client.current_seq
+        return self.end_seq is not None and cur is not None and cur >= self.end_seq
+
+    def _unless_landing(self, check):
+        """``check`` (a sample check) except during the plan's own RTL / LAND (it lands on purpose)."""
+        return lambda sample: None if self._landing() else check(sample)
+
     def _clearance(self, sample: Sample) -> SafetyStop | None:
         """Below the minimum clearance, except during the plan's own RTL / LAND at the end."""
-        cur = self.client.current_seq
-        landing = self.end_seq is not None and cur is not None and cur >= self.end_seq
-        if sample.ground_m is None or landing:
+        if sample.ground_m is None or self._landing():
             return None
         agl = sample.alt_m - sample.ground_m
         need = self.config.limits.min_clearance_m

@@ -163,7 +163,7 @@ class Session:
                 return False
             time.sleep(poll_s / max(self.config.speedup, 1.0))
 
-    def command(self, command: int, *params: float, timeout_s: float = 3.0, retries: int = 3) -> int | None:
+    def command(self, command: int, *params: float, timeout_s: float = 3.0, retries: int = 5) -> int | None:
         """COMMAND_LONG with retries until a COMMAND_ACK; the MAV_RESULT, or None without an ACK."""
         for _ in range(retries):
             self.tel.acks.pop(command, None)
@@ -290,9 +290,10 @@ class Session:
             raise LinkError(f"autopilot refused mode {mode_name(mode)} ({result_name(result)})")
 
     def request_home(self) -> tuple[float, float, float]:
-        """HOME_POSITION as (lat deg, lon deg, alt m AMSL), asked for up to 5 times."""
+        """HOME_POSITION as (lat deg, lon deg, alt m AMSL), asked for up to 10 times (at 25 % loss each
+        way an exchange of three messages fails 58 % of the time: 5 tries failed 6.5 % of flights)."""
         self.tel.home = None
-        for _ in range(5):  # the request, its ACK or the answer may be lost
+        for _ in range(10):  # the request, its ACK or the answer may be lost
             result = self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
                                   timeout_s=1.0, retries=1)
             if self.wait(lambda: self.tel.home is not None, 1.0 if result is not None else 0.0):

@@ -79,8 +79,14 @@ class ProgressWatchdog:
         return t_s - self._since_s
 
     def no_progress(self, s: Sample, command: Command) -> SafetyStop | None:
-        along = along_route_m(self.route, int(command.waypoint_index[0]), s.east_m, s.north_m)
-        stalled_s = self.update(s.t_s, along, s.alt_m, bool(command.horizontal_stop[0]))
+        """GUIDED: the controller's target waypoint and horizontal stop."""
+        return self.stalled(s, int(command.waypoint_index[0]), bool(command.horizontal_stop[0]))
+
+    def stalled(self, s: Sample, target: int, vertical_phase: bool) -> SafetyStop | None:
+        """Safety stop if no progress for ``bound_s`` with waypoint ``target`` being flown to (index
+        into the route); ``vertical_phase``: the horizontal motion is stopped on purpose."""
+        along = along_route_m(self.route, target, s.east_m, s.north_m)
+        stalled_s = self.update(s.t_s, along, s.alt_m, vertical_phase)
         if stalled_s > self.bound_s:
             return SafetyStop(f"no progress along the route for {stalled_s:.0f} s (bound {self.bound_s:.0f} s; "
                               f"{max(along, 0.0):.0f} m of {self.route.length_m:.0f} m flown)", s.ground_m)
