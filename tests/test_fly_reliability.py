@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from test_fly import AGL_M, FRAME, HOME, SPEED_MPS, SPEEDUP, free_port, terrain, two_legs  # noqa: F401
+from test_fly_auto import planned  # noqa: F401
 from terrafollow.link.emulator import Emulator, EmulatorConfig
 from terrafollow.link.mav import mavutil
 from terrafollow.sim.log import FlightLog
@@ -205,3 +206,18 @@ def test_fly_logs_status_lines_from_start_to_mission_complete(tmp_path, terrain,
     # progress only grows (to within the leg projection's noise at the corner), ends inside the
     # acceptance radius (2 m of 330 m) of the last waypoint
     assert np.all(np.diff(done) > -1.0) and done[-1] > 98.5 and "complete" in lines[-1], done
+
+
+def test_auto_mission_on_a_vehicle_that_stops_moving_is_a_safety_stop(tmp_path, terrain, planned):  # noqa: F811
+    from test_fly_auto import run_auto
+
+    from terrafollow.link import EXIT_SAFETY_STOP
+    from terrafollow.link.emulator import Faults
+
+    result, emu, _, _ = run_auto(tmp_path, terrain, planned, faults=Faults(stuck_at_s=8.0), max_time_s=60.0)
+    assert result.exit_code == EXIT_SAFETY_STOP and "no progress along the route" in result.reason, result.reason
+    assert events_after(emu, "stuck") and (events_after(emu, "mode BRAKE") or events_after(emu, "mode LOITER"))
+
+
+def events_after(emu, text: str) -> list[float]:
+    return [t for t, e in emu.events if text in e]

@@ -72,6 +72,7 @@ class EmulatedCopter:
         self.takeoff_alt_m: float | None = None
         self.armed_on_ground_t = 0.0
         self.battery_low = False
+        self.stuck = False  # a fault: hover in place whatever the mode asks
         self.heartbeat_request_t: float | None = None
         self._rtl_phase = ""
         self._energy_offset_j = 0.0
@@ -177,6 +178,8 @@ class EmulatedCopter:
             self.command_velocity(np.zeros((1, 3)))
         else:
             self.mode_drivers.get(self.mode, self._hold)(pos)
+            if self.stuck:
+                self.command_velocity(np.zeros(3))
         if self.armed and (not self.landed or self.cmd_enu[2] > 0):
             self.veh.advance(dt)
         pos = self.position_m

@@ -85,7 +85,8 @@ class FaultInjector:
         self.faults = faults
         self.copter = copter
         self.wire = wire
-        self._pilot_done = self.jump_active = self.stuck = self.grounded = False
+        self._pilot_done = self.jump_active = False
+        self._pinned_en: tuple[float, float] | None = None
 
     def tick(self) -> None:
         f, c = self.faults, self.copter
@@ -103,25 +104,22 @@ class FaultInjector:
             c.event("battery low")
             self.wire.statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                  f"Battery 1 is low {c.battery_voltage():.2f}V used {c.used_mah():.0f} mAh")
-        if f.stuck_at_s is not None and t >= f.stuck_at_s:
-            if not self.stuck:
-                self.stuck = True
-                c.event("stuck: ignoring setpoints, hovering in place")
-            c.command_velocity(np.zeros(3))
+        if f.stuck_at_s is not None and t >= f.stuck_at_s and not c.stuck:
+            c.stuck = True
+            c.event("stuck: ignoring setpoints, hovering in place")
         if f.ground_at_s is not None and t >= f.ground_at_s and c.armed:
             self._pin_to_ground()
 
     def _pin_to_ground(self) -> None:
-        """Put the vehicle at rest on the ground under it, every physics step."""
+        """Put the vehicle at rest on the ground where it hit it, every physics step."""
         c = self.copter
-        pos = c.position_m
-        if not self.grounded:
-            self.grounded = True
+        if self._pinned_en is None:
+            self._pinned_en = (float(c.position_m[0]), float(c.position_m[1]))
             v = float(np.linalg.norm(c.veh.velocity_mps[0]))
             c.event(f"hit the ground at {v:.1f} m/s; pinned there")
             if self.faults.ground_text:
                 self.wire.statustext(mavlink.MAV_SEVERITY_WARNING, f"SIM Hit ground at {v:.6f} m/s")
-        c.place_on_ground(pos[0], pos[1])
+        c.place_on_ground(*self._pinned_en)
 
     def telemetry_frozen(self) -> bool:
         """GLOBAL_POSITION_INT repeats itself now."""
