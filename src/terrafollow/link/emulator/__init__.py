@@ -15,7 +15,8 @@ ArduCopter mode numbers in ``custom_mode``. What it does, after ArduCopter:
 - MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, PARAM_REQUEST_READ/LIST, PARAM_SET; a
   parameter set while in a mode takes effect at the next mode entry (ArduCopter re-initialises
   its position controller from the parameters at mode entry);
-- GLOBAL_POSITION_INT, SYS_STATUS (battery), HOME_POSITION, LOCAL_POSITION_NED, STATUSTEXT.
+- GLOBAL_POSITION_INT (zeros before ``position_delay_s``, as ArduPilot before its EKF origin),
+  SYS_STATUS (battery), EXTENDED_SYS_STATE (landed state), HOME_POSITION, LOCAL_POSITION_NED, STATUSTEXT.
 
 Time runs ``speedup`` times faster than the wall clock; ``time_boot_ms`` is vehicle time.
 Faults (:class:`Faults`) are timed in vehicle seconds after the first GUIDED velocity setpoint.

@@ -1,7 +1,8 @@
 """Fault injection: the faults a flight must survive, timed from the first GUIDED velocity setpoint.
 
 :class:`Faults` says what goes wrong and when; :class:`FaultInjector` makes the vehicle-side faults
-happen (pilot mode switch, GNSS jump, low battery, frozen telemetry). The link-side ones (loss,
+happen (pilot mode switch, GNSS jump, low battery, frozen telemetry, a stuck vehicle, ground
+contact). The link-side ones (loss,
 delay, link drop) are applied by :class:`~terrafollow.link.emulator.wire.Wire`.
 """
 
