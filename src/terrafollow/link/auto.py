@@ -52,8 +52,8 @@ from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
 from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
 from terrafollow.planning import DEFAULT_MAX_ITEMS, PlanError, check_legs
-from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.planning.items import MAV_FRAME_GLOBAL_TERRAIN_ALT, items_from_mission
+from terrafollow.vehicle import max_level_speed_mps
 from terrafollow.planning.planner import (
     MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
     MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -226,7 +226,8 @@ class _AutoFlight:
 
     def _monitor(self) -> str:
         s, stream, cfg = self.session, self.stream, self.config
-        reach = float(max_level_speed_mps(self.vehicle, s.tel.amsl_alt_m))
+        alt_amsl = s.tel.amsl_alt_m if math.isfinite(s.tel.amsl_alt_m) else 0.0
+        reach = float(max_level_speed_mps(self.vehicle, alt_amsl))
         sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle, reach)
         speed = min(s.tel.params.get("WPNAV_SPEED", ARDUCOPTER_DEFAULTS["WPNAV_SPEED"]) / 100.0, reach)
         watchdog = ProgressWatchdog(Route(self.wp_en), cfg.progress_timeout_s or progress_bound_s(
