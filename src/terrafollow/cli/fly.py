@@ -6,12 +6,15 @@ pre-flight check (refuses an unsafe mission unless --force), then takes over a v
 flying in GUIDED, or with --takeoff switches to GUIDED, arms (retrying while pre-arm checks
 fail) and takes off to the wanted height. It streams velocity setpoints every 200 ms from the
 terrain-following controller. The pilot always wins: any mode change away from GUIDED stops
-terrafollow at once. Writes a flight-log CSV (flushed every row) and a .tlog of the session.
+terrafollow at once. Writes a flight-log CSV (flushed every row) and a .tlog of the session. On a
+terminal one status line (progress, AGL, error, speeds, link age, controller state) is redrawn
+live; otherwise a status line is logged every 10 s and on every change of state.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -92,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     from terrafollow.link.config import FlyConfig
     from terrafollow.link.fly import fly
     from terrafollow.link.mav import signing_key
+    from terrafollow.link.status import StatusDisplay
     from terrafollow.mission import load_mission
 
     if not args.dem:
@@ -127,16 +131,17 @@ def run(args: argparse.Namespace) -> int:
                            log_path=log, tlog_path=tlog, heartbeat_timeout_s=args.heartbeat_timeout,
                            arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
-                           max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup, source_system=args.source_system,
-                           serve_terrain=args.serve_terrain, terrain_budget_bytes_per_s=args.terrain_budget)
+                           max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup,
+                           source_system=args.source_system, serve_terrain=args.serve_terrain,
+                           terrain_budget_bytes_per_s=args.terrain_budget)
+        display = StatusDisplay(sys.stdout)
         if args.auto:
             from terrafollow.link.auto import fly_auto
             from terrafollow.planning import DEFAULT_MAX_ITEMS
 
-            result = fly_auto(terrain, mission, config, out=lambda text: print(text, flush=True),
-                              max_items=args.max_items or DEFAULT_MAX_ITEMS)
+            result = fly_auto(terrain, mission, config, out=display.message, max_items=args.max_items or DEFAULT_MAX_ITEMS)
         else:
-            result = fly(terrain, mission, config, out=lambda text: print(text, flush=True))
+            result = fly(terrain, mission, config, out=display.message, status=display)
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "
           f"{t.late_mean_s * 1e3:.1f} ms, max {t.late_max_s * 1e3:.1f} ms, {t.overruns} overruns")
