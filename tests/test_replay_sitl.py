@@ -81,13 +81,19 @@ def test_recorded_latency_is_the_telemetry_phase():
 
 @pytest.mark.shared_data
 @pytest.mark.slow
-def test_open_loop_slope_flight_drift():
-    """The model under the autopilot's own setpoints stays within 2 m horizontally and 1 m in
-    altitude (RMS) over every 20 s window of the Calicanto slope flight."""
-    _, rec = record("calicanto_slope_paper_L8")
+@pytest.mark.parametrize("run", ["calicanto_slope_paper_L8", "calicanto_paper_L8", "mulhacen_paper_L4",
+                                 "mulhacen_autotuned_L11.6"])
+def test_open_loop_drift(run):
+    """The model under the autopilot's own setpoints, restarted from the recorded (desired and
+    estimated) state at each 20 s window: altitude within 1 m RMS everywhere; horizontally within
+    2 m on the Calicanto flights. Over Mulhacén the stop-go pulses of steep climbs at 2.5-3.4 km
+    leave up to 8 m (docs/vehicle-model.md): asserted at the level reached, 10 m, so it cannot
+    silently get worse."""
+    _, rec = record(run)
     d = open_loop_drift(rec, SITL)
-    assert d.worst_horizontal_m < 2.0
     assert d.worst_altitude_m < 1.0
+    assert d.worst_horizontal_m < (2.0 if run.startswith("calicanto") else 10.0)
+    assert np.median(d.horizontal_rms_m) < 0.6
 
 
 @pytest.mark.shared_data

@@ -52,8 +52,8 @@ def fly_segment(record: FlightRecord, params: VehicleParams, t0_s: float, t1_s: 
 
     Returns the record's sample times in (t0, t1] (M,), model position (M, 3) and velocity (M, 3).
     """
-    pos0, vel0, acc0 = record.state_at(t0_s)
-    veh = Multicopter(params, pos0[None, :], vel0[None, :], acc0[None, :])
+    pos0, vel0, acc0, vel_d0, pos_d0 = record.state_at(t0_s)
+    veh = Multicopter(params, pos0[None, :], vel0[None, :], acc0[None, :], vel_d0[None, :], pos_d0[None, :])
     ci = int(np.searchsorted(record.cmd_t_s, t0_s, side="right"))
     if ci > 0:  # the command in force at t0
         veh.set_velocity_command(record.cmd_enu_mps[ci - 1][None, :], latency_s=0.0)

@@ -43,8 +43,9 @@ class FlightRecord:
     ``latency_s`` (K,): from the sample time of the telemetry the command was computed from to its
     arrival (NaN where unknown: a .tlog alone cannot tell). ``telemetry_interval_s``: median spacing
     of the autopilot's position telemetry (NaN without a .tlog). ``state_t_s`` (M,), ``position_m`` (M, 3) and ``velocity_mps`` (M, 3):
-    the autopilot's own estimate, east/north/up; ``accel_mps2`` (M, 3) its desired acceleration
-    (zeros from a .tlog, which does not carry it). ``source``: the files it came from.
+    the autopilot's own estimate, east/north/up; ``accel_mps2``, ``desired_velocity_mps`` and
+    ``desired_position_m`` (M, 3) its position controller's desired state (from a .tlog, which does
+    not carry it: zero acceleration, the estimated velocity and position). ``source``: the files it came from.
     """
 
     cmd_t_s: Array
@@ -54,13 +55,16 @@ class FlightRecord:
     position_m: Array
     velocity_mps: Array
     accel_mps2: Array
+    desired_velocity_mps: Array
+    desired_position_m: Array
     telemetry_interval_s: float
     source: str
 
-    def state_at(self, t_s: float) -> tuple[Array, Array, Array]:
-        """Position (3,), velocity (3,) and acceleration (3,) interpolated at ``t_s``."""
+    def state_at(self, t_s: float) -> tuple[Array, Array, Array, Array, Array]:
+        """Position, velocity, desired acceleration, velocity and position (3,) each, interpolated at ``t_s``."""
         return tuple(np.array([np.interp(t_s, self.state_t_s, x[:, i]) for i in range(3)])
-                     for x in (self.position_m, self.velocity_mps, self.accel_mps2))
+                     for x in (self.position_m, self.velocity_mps, self.accel_mps2, self.desired_velocity_mps,
+                               self.desired_position_m))
 
     def latency_at(self, default_s: float):
         """Command latency (s) as a function of time since the first setpoint: the logged one where
@@ -189,6 +193,8 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
         pos = np.column_stack([e["PE"], n["PN"], -d["PD"]])
         vel = np.column_stack([e["VE"], n["VN"], -d["VD"]])
         acc = np.column_stack([e["DAE"], n["DAN"], -d["DAD"]])
+        vel_d = np.column_stack([e["DVE"], n["DVN"], -d["DVD"]])
+        pos_d = np.column_stack([e["DPE"], n["DPN"], -d["DPD"]])
         source = f"{dataflash}" + (f" + {tlog}" if tlog else "")
     else:
         boot, wall = gpi[:, 0], gpi[:, 1]
@@ -202,11 +208,13 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
         pos = np.column_stack([east, north, gpi[:, 4]])
         vel = np.column_stack([gpi[:, 6], gpi[:, 5], -gpi[:, 7]])
         acc = np.zeros_like(vel)
+        vel_d, pos_d = vel, pos
         source = str(tlog)
     order = np.argsort(cmd_t, kind="stable")
     interval = float(np.median(np.diff(gpi[:, 0]))) if gpi is not None else math.nan
     return FlightRecord(cmd_t_s=cmd_t[order], cmd_enu_mps=cmd[order], latency_s=latency[order], state_t_s=t,
-                        position_m=pos, velocity_mps=vel, accel_mps2=acc, telemetry_interval_s=interval, source=source)
+                        position_m=pos, velocity_mps=vel, accel_mps2=acc, desired_velocity_mps=vel_d,
+                        desired_position_m=pos_d, telemetry_interval_s=interval, source=source)
 
 
 def _align(cmd_t: Array, obs_boot: Array) -> int | None:

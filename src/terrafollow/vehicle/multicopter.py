@@ -88,13 +88,17 @@ class Multicopter:
               "cx", "cy", "cz", "rho", "power", "energy", "alt_est", "jz")
 
     def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
-                 accel_mps2: ArrayLike | None = None) -> None:
+                 accel_mps2: ArrayLike | None = None, desired_velocity_mps: ArrayLike | None = None,
+                 desired_position_m: ArrayLike | None = None) -> None:
         p = np.array(position_m, dtype=float)
         if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
             raise ConfigurationError(f"Multicopter position_m must have shape (N, 3), got {p.shape}")
         v0 = np.zeros_like(p) if velocity_mps is None else np.array(velocity_mps, dtype=float)
         a0 = np.zeros_like(p) if accel_mps2 is None else np.array(accel_mps2, dtype=float)
-        for name, arr in (("position_m", p), ("velocity_mps", v0), ("accel_mps2", a0)):
+        vd0 = v0 if desired_velocity_mps is None else np.array(desired_velocity_mps, dtype=float)
+        pd0 = p if desired_position_m is None else np.array(desired_position_m, dtype=float)
+        for name, arr in (("position_m", p), ("velocity_mps", v0), ("accel_mps2", a0),
+                          ("desired_velocity_mps", vd0), ("desired_position_m", pd0)):
             if arr.shape != p.shape:
                 raise ConfigurationError(f"Multicopter {name} must have shape {p.shape}, got {arr.shape}")
             if not np.all(np.isfinite(arr)):
@@ -108,11 +112,12 @@ class Multicopter:
         zero = conv(np.zeros(n))
         s: dict[str, Any] = {name: zero for name in self._STATE}
         s["px"], s["py"], s["pz"] = conv(p[:, 0]), conv(p[:, 1]), conv(p[:, 2])
-        s["pdx"], s["pdy"], s["pdz"] = s["px"], s["py"], s["pz"]
+        s["pdx"], s["pdy"], s["pdz"] = conv(pd0[:, 0]), conv(pd0[:, 1]), conv(pd0[:, 2])
         rho = isa_density_kgpm3(p[:, 2])
         thrust = a0 - drag_force_n(params, v0, rho) / params.mass_kg
         for i, axis in enumerate("xyz"):  # a vehicle already moving: its last command was that velocity
-            s[f"v{axis}"] = s[f"vd{axis}"] = s[f"c{axis}"] = conv(v0[:, i])
+            s[f"v{axis}"] = conv(v0[:, i])
+            s[f"vd{axis}"] = s[f"c{axis}"] = conv(vd0[:, i])
             s[f"a{axis}"] = s[f"ad{axis}"] = conv(a0[:, i])
             s[f"u{axis}"] = conv(thrust[:, i])
         s["jz"] = s["uz"]
