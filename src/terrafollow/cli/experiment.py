@@ -107,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from terrafollow.analysis.figures import comparison_figure
     from terrafollow.analysis.metrics import ground_contacts
+    from terrafollow.sim.simulator import simulate
 
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle

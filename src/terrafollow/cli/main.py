@@ -20,8 +20,8 @@ from terrafollow.errors import TerrafollowError
 
 EXIT_INPUT_ERROR = 2
 
-# command -> the help its module (terrafollow.cli.<command with - as _>) registers; tests/test_cli_inputs.py
-# checks they agree
+# command (module terrafollow.cli.<command with _ for ->) -> the help its module registers;
+# tests/test_cli_inputs.py checks that they agree and that every command module is listed
 COMMANDS: dict[str, str] = {
     "check": "pre-flight verdict: coverage, voids, climb rates, ceiling, speed",
     "dem": "inspect DEM files",

@@ -16,7 +16,6 @@ from pathlib import Path
 
 from terrafollow.cli._options import add_mission_arguments, target_agl_m
 from terrafollow.cli.common import add_dem_arguments, open_dem
-from terrafollow.mission import load_mission
 from terrafollow.errors import ConfigurationError
 from terrafollow.planning import PlanParams, plan_mission, write_planned
 from terrafollow.planning.writers import WRITERS
@@ -69,6 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.mission import load_mission
+
     if args.out.suffix.lower() not in WRITERS:
         raise ConfigurationError(f"--out {args.out}: unknown plan format {args.out.suffix or '(no extension)'!r}; "
                                  f"use one of {', '.join(WRITERS)}")

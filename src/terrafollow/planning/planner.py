@@ -38,15 +38,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.analysis.profile import RouteSamples, datum_name, sample_route
 from terrafollow.errors import ConfigurationError, TerrafollowError
-from terrafollow.mission import EndAction, Mission
 from terrafollow.safety.preflight import PAPER_ERROR_BOUND_M, conservative_ground
 from terrafollow.vehicle.params import VehicleParams
+
+# PlanParams is read to build `terrafollow plan --help`: the profile (matplotlib, PROJ) and mission
+# (pymavlink) modules are imported where a plan is made.
+if TYPE_CHECKING:
+    from terrafollow.analysis.profile import RouteSamples
+    from terrafollow.mission import Mission
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -242,6 +247,8 @@ def dem_uncertainty_m(terrain, mission: Mission, accuracy_m: float = 0.0) -> flo
     h^2 |g''| / 8 with h the cell size). Its RMS along the route, combined (root sum of squares)
     with the product's stated vertical accuracy ``accuracy_m`` (not in the file, hence an input).
     """
+    from terrafollow.analysis.profile import sample_route
+
     cell = cell_size_m(terrain)
     s = sample_route(mission.lat_deg, mission.lon_deg, cell)
     g = _ground(terrain, s, mission.path)
@@ -316,6 +323,8 @@ def check_legs(terrain, lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float6
     """Sample the straight 3-D legs through the waypoints (altitudes ``alt_m`` in the DEM datum) every
     ``step_m``: worst |AGL - ``agl_m``| against the bilinear ground, and the smallest height above the
     conservative ground (``check``'s, within ``gnss_error_m``). PlanError if a leg leaves the DEM."""
+    from terrafollow.analysis.profile import sample_route
+
     s = sample_route(lat_deg, lon_deg, step_m)
     g = _ground(terrain, s, "plan")
     z = np.interp(s.distance_m, s.waypoint_distance_m, np.asarray(alt_m, float))
@@ -330,6 +339,9 @@ def check_legs(terrain, lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float6
 def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
                  vehicle: VehicleParams | None = None) -> PlannedMission:
     """Plan ``mission`` over ``terrain`` (a ``Terrain``); see the module docstring. Raises PlanError."""
+    from terrafollow.analysis.profile import datum_name, sample_route
+    from terrafollow.mission import EndAction
+
     vehicle = vehicle or VehicleParams()
     p = params
     if len(mission.waypoints) < 2 or mission.length_m <= 0.0:

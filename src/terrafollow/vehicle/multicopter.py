@@ -10,7 +10,8 @@ Each physics step (``VehicleParams.physics_dt_s``) does what AC_PosControl does 
    overspeed gain, horizontal ``shape_vel_accel_xy`` (see ``terrafollow.vehicle.shaping``).
 4. Tracking: acceleration target = desired accel + PSC_VEL*_P (desired vel + PSC_POS*_P pos
    error - vel). Horizontally plus drag compensation (the converged velocity integrators), limited
-   by the lean angle ANGLE_MAX, then a first-order lag (ATC_INPUT_TC). Vertically through
+   to g tan(ANGLE_MAX) as AC_PosControl does, then a first-order lag (ATC_INPUT_TC); the lean is
+   atan(a / g), so a climbing thrust realises more of it, (g + a_z) / g. Vertically through
    ArduCopter's acceleration PI around the hover throttle (PSC_ACCZ_P/I, MOT_THST_HOVER) with the
    motor lag, solved exactly over each step: only part of a change in the target is answered at
    once, the integrator brings the rest (and cancels vertical drag).
@@ -87,13 +88,17 @@ class Multicopter:
               "cx", "cy", "cz", "rho", "power", "energy", "alt_est", "jz")
 
     def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
-                 accel_mps2: ArrayLike | None = None) -> None:
+                 accel_mps2: ArrayLike | None = None, desired_velocity_mps: ArrayLike | None = None,
+                 desired_position_m: ArrayLike | None = None) -> None:
         p = np.array(position_m, dtype=float)
         if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
             raise ConfigurationError(f"Multicopter position_m must have shape (N, 3), got {p.shape}")
         v0 = np.zeros_like(p) if velocity_mps is None else np.array(velocity_mps, dtype=float)
         a0 = np.zeros_like(p) if accel_mps2 is None else np.array(accel_mps2, dtype=float)
-        for name, arr in (("position_m", p), ("velocity_mps", v0), ("accel_mps2", a0)):
+        vd0 = v0 if desired_velocity_mps is None else np.array(desired_velocity_mps, dtype=float)
+        pd0 = p if desired_position_m is None else np.array(desired_position_m, dtype=float)
+        for name, arr in (("position_m", p), ("velocity_mps", v0), ("accel_mps2", a0),
+                          ("desired_velocity_mps", vd0), ("desired_position_m", pd0)):
             if arr.shape != p.shape:
                 raise ConfigurationError(f"Multicopter {name} must have shape {p.shape}, got {arr.shape}")
             if not np.all(np.isfinite(arr)):
@@ -107,11 +112,12 @@ class Multicopter:
         zero = conv(np.zeros(n))
         s: dict[str, Any] = {name: zero for name in self._STATE}
         s["px"], s["py"], s["pz"] = conv(p[:, 0]), conv(p[:, 1]), conv(p[:, 2])
-        s["pdx"], s["pdy"], s["pdz"] = s["px"], s["py"], s["pz"]
+        s["pdx"], s["pdy"], s["pdz"] = conv(pd0[:, 0]), conv(pd0[:, 1]), conv(pd0[:, 2])
         rho = isa_density_kgpm3(p[:, 2])
         thrust = a0 - drag_force_n(params, v0, rho) / params.mass_kg
         for i, axis in enumerate("xyz"):  # a vehicle already moving: its last command was that velocity
-            s[f"v{axis}"] = s[f"vd{axis}"] = s[f"c{axis}"] = conv(v0[:, i])
+            s[f"v{axis}"] = conv(v0[:, i])
+            s[f"vd{axis}"] = s[f"c{axis}"] = conv(vd0[:, i])
             s[f"a{axis}"] = s[f"ad{axis}"] = conv(a0[:, i])
             s[f"u{axis}"] = conv(thrust[:, i])
         s["jz"] = s["uz"]
@@ -234,7 +240,7 @@ class Multicopter:
         ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
         ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
         atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
-        h_max = (GRAVITY_MPS2 + s["uz"]) * self._tan_max
+        h_max = GRAVITY_MPS2 * self._tan_max  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
         h_len = o.sqrt(ucx * ucx + ucy * ucy)
         sat = h_len > h_max
         self._any_lim = o.any_true(sat)
@@ -254,7 +260,10 @@ class Multicopter:
             uz = (atz - gz) + (s["uz"] - (atz - gz)) * a_z
 
         # 5. rigid body
-        ax, ay, az = ux + gx, uy + gy, uz + gz
+        # the lean is atan(a_h / g) (AC_PosControl's thrust vector has -g vertically) while the thrust
+        # also carries the vertical acceleration: the horizontal acceleration realised is (g + a_z) / g of it
+        tilt_gain = 1.0 + uz / GRAVITY_MPS2
+        ax, ay, az = ux * tilt_gain + gx, uy * tilt_gain + gy, uz + gz
         px, py, pz = px + vx * dt + h * ax, py + vy * dt + h * ay, pz + vz * dt + h * az
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
         self._t += dt
