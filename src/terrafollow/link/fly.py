@@ -3,7 +3,7 @@
 Every control period (0.2 s) ``fly`` drains the socket without blocking
 (:mod:`~terrafollow.link.session`), checks the safety conditions
 (:mod:`~terrafollow.link.supervision`), runs the same
-:class:`~terrafollow.control.TerrainFollowingController` as the simulator and sends one hard-limited
+controller as the simulator (the paper's or the preview controller, built from ``FlyConfig.controller``) and sends one hard-limited
 velocity-only SET_POSITION_TARGET_GLOBAL_INT (:mod:`~terrafollow.link.streaming`), logging each tick
 (:mod:`~terrafollow.link.recorder`). It ends with one of the exit codes of
 :mod:`~terrafollow.link.outcome` and a one-line reason.
