@@ -26,6 +26,7 @@ ARDUCOPTER_DEFAULTS: dict[str, float] = {
     "PSC_JERK_Z": 5.0,          # m/s/s/s
     "PSC_JERK_XY": 5.0,         # m/s/s/s
     "GUID_TIMEOUT": 3.0,        # s
+    "MOT_THST_HOVER": 0.39,     # throttle 0-1, learned in flight (ArduCopter starts at 0.35; SITL's quad learns 0.39)
     "LAND_SPEED": 50.0,         # cm/s
     "RTL_ALT": 1500.0,          # cm
     "DISARM_DELAY": 10.0,       # s
@@ -35,7 +36,8 @@ ARDUCOPTER_DEFAULTS: dict[str, float] = {
 
 # Parameters ``fly`` reads to configure its prediction and pre-flight check.
 LIMIT_PARAMS: tuple[str, ...] = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL",
-                                 "WPNAV_ACCEL_Z", "ANGLE_MAX", "PSC_JERK_Z", "PSC_JERK_XY", "GUID_TIMEOUT")
+                                 "WPNAV_ACCEL_Z", "ANGLE_MAX", "PSC_JERK_Z", "PSC_JERK_XY", "GUID_TIMEOUT",
+                                 "MOT_THST_HOVER")
 
 # ArduPilot name -> (VehicleParams field, factor from ArduPilot unit to SI).
 _TO_VEHICLE: dict[str, tuple[str, float]] = {
@@ -47,6 +49,7 @@ _TO_VEHICLE: dict[str, tuple[str, float]] = {
     "PSC_JERK_XY": ("psc_jerk_xy_mps3", 1.0),
     "ANGLE_MAX": ("angle_max_deg", 0.01),
     "GUID_TIMEOUT": ("guid_timeout_s", 1.0),
+    "MOT_THST_HOVER": ("mot_thst_hover", 1.0),  # how much of a climb-rate change the acceleration loop answers at once
 }
 
 
