@@ -85,7 +85,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="safety stop after this long without progress along the route (default: derived from the "
                         "speed, 8 s at 10 m/s)")
     s.add_argument("--max-time", type=float, metavar="S", help="safety stop after this long following the mission")
-    p.add_argument("--log", type=Path, metavar="CSV", help="flight log (default out/fly/fly-<UTC time>.csv)")
+    p.add_argument("--log", type=Path, metavar="CSV", help="flight log (default out/fly/fly-<UTC time>.csv); its "
+                   "settings go beside it as .json (for `terrafollow replay --closed-loop`), its report as .html")
+    p.add_argument("--no-report", action="store_true", help="skip the HTML report of the flight")
     p.add_argument("--tlog", type=Path, metavar="TLOG", help="MAVLink telemetry log (default: next to --log, .tlog)")
     p.set_defaults(func=run)
 
@@ -134,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
                            max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup,
                            source_system=args.source_system, serve_terrain=args.serve_terrain,
                            terrain_budget_bytes_per_s=args.terrain_budget)
+        _write_settings(log.with_suffix(".json"), args, mission, agl, params)
         display = StatusDisplay(sys.stdout)
         if args.auto:
             from terrafollow.link.auto import fly_auto
@@ -142,7 +145,42 @@ def run(args: argparse.Namespace) -> int:
             result = fly_auto(terrain, mission, config, out=display.message, max_items=args.max_items or DEFAULT_MAX_ITEMS)
         else:
             result = fly(terrain, mission, config, out=display.message, status=display)
+        if not args.no_report and result.rows > 1:
+            _write_report(log, terrain, args, mission, agl, params)
     t = result.timing
     print(f"flight log {log} ({result.rows} rows), tlog {tlog}; control loop: {t.ticks} ticks, late mean "
           f"{t.late_mean_s * 1e3:.1f} ms, max {t.late_max_s * 1e3:.1f} ms, {t.overruns} overruns")
     return result.exit_code
+
+
+def _write_settings(path: Path, args: argparse.Namespace, mission, agl_m: float, params) -> None:
+    """What a replay needs to re-fly this flight: mission, DEM, wanted AGL, controller (JSON; its
+    ``controller``/``best`` pair is also a ``--controller-params`` file)."""
+    import json
+    from dataclasses import asdict
+
+    import numpy as np
+
+    settings = {"mission": str(Path(args.plan if args.auto else args.mission).resolve()),
+                "dem": [d if d == "builtin" else str(Path(d).resolve()) for d in map(str, args.dem)],
+                "dem_crs": args.dem_crs, "target_agl_m": agl_m, "mode": "auto" if args.auto else "guided",
+                "controller": params.name,
+                "best": {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
+                         for k, v in asdict(params).items()}}
+    try:
+        path.write_text(json.dumps(settings, indent=1, default=str))
+    except OSError as exc:
+        raise ConfigurationError(f"{path}: cannot write the flight settings: {exc.strerror}") from None
+
+
+def _write_report(log: Path, terrain, args: argparse.Namespace, mission, agl_m: float, params) -> None:
+    """report.html of the flight beside its log; a report that cannot be made never fails the flight."""
+    from terrafollow.errors import TerrafollowError
+    from terrafollow.report import DemSpec, load_run, write_report
+
+    try:
+        run = load_run(log, mission=mission, target_agl_m=agl_m, controller=params,
+                       dem=DemSpec.of(terrain, args.dem_crs, args.vertical_datum))
+        print(f"report: {write_report([run], log.with_suffix('.html'), terrain=terrain)}")
+    except TerrafollowError as exc:
+        print(f"report not written: {exc}")

@@ -24,7 +24,9 @@ def register(sub) -> None:
     p.add_argument("--dataflash", type=Path, metavar="BIN|DIR",
                    help="the autopilot's DataFlash log: .bin, or a folder of per-message CSVs (default: autopilot/ beside LOG)")
     p.add_argument("--window", type=float, default=20.0, metavar="S", help="drift window, s (%(default)s)")
-    p.add_argument("--closed-loop", action="store_true", help="also re-fly the mission in simulation (needs --dem, --mission)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="also re-fly the mission in simulation, with the settings `fly` wrote beside LOG (LOG.json), "
+                        "or with --dem, --mission and the controller options given")
     p.add_argument("--out", type=Path, metavar="DIR", help="write the drift figure (and closed-loop logs) here")
     add_dem_arguments(p)
     add_mission_arguments(p)
@@ -68,8 +70,10 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"figure: {drift_figure(drift, args.out / 'replay_drift.png')}")
     if args.closed_loop:
-        if csv_log is None or args.mission is None:
-            raise ConfigurationError("--closed-loop needs LOG to be the terrafollow fly CSV and --mission (and --dem)")
+        if csv_log is None:
+            raise ConfigurationError("--closed-loop needs LOG to be the terrafollow fly CSV")
+        if args.mission is None:
+            _flight_settings(args, csv_log)
         terrain, setup = open_flight(args)
         with terrain:
             result = closed_loop(terrain, setup.mission, setup.params, setup.vehicle, read_flight_log(csv_log), record)
@@ -79,3 +83,22 @@ def run(args: argparse.Namespace) -> int:
             result.simulated.write_csv(args.out / "replay_simulated.csv")
     return 0
 
+
+def _flight_settings(args: argparse.Namespace, csv_log: Path) -> None:
+    """Take mission, DEM, wanted AGL and controller from the settings `fly` wrote beside its log."""
+    import json
+
+    path = csv_log.with_suffix(".json")
+    if not path.exists():
+        raise ConfigurationError(f"--closed-loop: no {path.name} beside {csv_log} (older fly logs): give --mission, "
+                                 "--dem and the controller options the flight used")
+    try:
+        settings = json.loads(path.read_text())
+        args.mission, args.dem, args.agl = settings["mission"], args.dem or settings["dem"], settings["target_agl_m"]
+        args.dem_crs = args.dem_crs or settings.get("dem_crs")
+        best = settings["best"]
+        args.controller, args.controller_params = settings["controller"], path
+        args.speed, args.max_v_ver = best["max_v_hor_mps"], best["max_v_ver_mps"]
+        args.acceptance_radius, args.steering = best["acceptance_radius_m"], best.get("steering", args.steering)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigurationError(f"{path}: not the flight settings `fly` writes ({exc})") from None
