@@ -76,7 +76,9 @@ def test_upload_take_off_fly_and_return(tmp_path, terrain, planned):  # noqa: F8
 
 
 def test_lossy_link_uploads_with_retries(tmp_path, terrain, planned):  # noqa: F811
+    # airborne in GUIDED: a lost COMMAND_ACK of the take-off would make the retried command fail
     result, emu, _, lines = run_auto(tmp_path, terrain, planned, faults=Faults(loss_fraction=0.25, seed=3),
+                                     emu_kwargs=dict(airborne_agl_m=40.0), takeoff=False,
                                      max_time_s=20.0, telemetry_hold_s=2.0, telemetry_lost_s=20.0)
     assert emu.mission.uploads == 1, lines[-5:]
     assert any("mission uploaded and verified" in line for line in lines)

@@ -53,6 +53,7 @@ from terrafollow.planning.planner import (
     MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
     MAV_FRAME_GLOBAL_RELATIVE_ALT,
 )
+from terrafollow.vehicle.multicopter import max_level_speed_mps
 
 AUTO = COPTER_MODES["AUTO"]
 BRAKE = COPTER_MODES["BRAKE"]
@@ -221,7 +222,8 @@ class _AutoFlight:
 
     def _monitor(self) -> str:
         s, stream, cfg = self.session, self.stream, self.config
-        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle)
+        reach = float(max_level_speed_mps(self.vehicle, s.tel.amsl_alt_m if math.isfinite(s.tel.amsl_alt_m) else 0.0))
+        sup = Supervisor(cfg, self.terrain, self.frame, self.vehicle, reach)
         checks = [sup.gnss_jump, sup.dem_under_vehicle, sup.dem_ahead, self._clearance, sup.battery]
         t0 = stream.start()
         while True:
