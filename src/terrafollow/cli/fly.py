@@ -41,6 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     a = p.add_argument_group("pre-planned AUTO mission")
     a.add_argument("--auto", action="store_true", help="fly --plan in AUTO instead of following terrain in GUIDED")
     a.add_argument("--plan", metavar="PLAN", help="planned mission (.plan, .waypoints, .csv, .kml) for --auto")
+    r = p.add_argument_group("re-targeting in flight (GUIDED)")
+    r.add_argument("--control-socket", type=Path, metavar="PATH",
+                   help="take new routes from `terrafollow retarget --socket PATH --mission FILE` (UNIX socket)")
+    r.add_argument("--follow-gcs-missions", action="store_true",
+                   help="take a mission a ground station uploads to the autopilot as the new route")
     a.add_argument("--max-items", type=int, default=None, metavar="N",
                    help="the autopilot's mission storage, items with home (default: terrafollow plan's); depends on the board")
     p.add_argument("--cross-track-gain", type=float, default=0.2, metavar="PER_S",
@@ -128,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
                            arm_timeout_s=args.arm_timeout, telemetry_hold_s=args.telemetry_hold,
                            telemetry_lost_s=args.telemetry_lost, min_battery_pct=args.min_battery,
                            max_time_s=args.max_time, progress_timeout_s=args.progress_timeout, speedup=args.speedup, source_system=args.source_system,
-                           serve_terrain=args.serve_terrain, terrain_budget_bytes_per_s=args.terrain_budget)
+                           serve_terrain=args.serve_terrain, terrain_budget_bytes_per_s=args.terrain_budget,
+                           control_socket=args.control_socket, follow_gcs_missions=args.follow_gcs_missions)
         if args.auto:
             from terrafollow.link.auto import fly_auto
             from terrafollow.planning import DEFAULT_MAX_ITEMS

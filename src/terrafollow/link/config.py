@@ -26,6 +26,9 @@ class FlyConfig:
         spending at most ``terrain_budget_bytes_per_s`` of the link (vehicle seconds).
     progress_timeout_s: safety stop after this long without progress along the route (None: derived
         from the commanded speed, :func:`terrafollow.link.watchdog.progress_bound_s`).
+    control_socket: listen on this UNIX datagram socket for new routes (``terrafollow retarget``);
+    follow_gcs_missions: take a mission a ground station uploads to the autopilot as the new route
+        (both checked from the vehicle's position first, see ``terrafollow.link.retarget``).
     """
 
     connect: str
@@ -55,6 +58,8 @@ class FlyConfig:
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
     serve_terrain: bool = False
     terrain_budget_bytes_per_s: float = 2880.0
+    control_socket: Path | None = None
+    follow_gcs_missions: bool = False
 
     def __post_init__(self) -> None:
         if self.altitude_source not in ("relative", "amsl"):

@@ -30,6 +30,7 @@ from terrafollow.link.outcome import (
     EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult,
 )
 from terrafollow.link.recorder import FlightRecorder
+from terrafollow.link.retarget import ControlSocket, GcsMissionWatcher, Retargeter, RouteRequest, from_current_position
 from terrafollow.link.session import Printer, Session, mode_name
 from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
@@ -38,6 +39,10 @@ from terrafollow.link.takeoff import enter_flight, land
 from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
+
+
+def _refusal(verdict) -> str:
+    return "; ".join(f.message for f in verdict.errors) or "; ".join(str(f) for f in verdict.reasons)
 
 
 def fly(terrain, mission, config: FlyConfig, out: Printer = print,
@@ -146,6 +151,20 @@ class _Flight:
                      f"(climb {self.limits.max_climb_mps:g}, descent {self.limits.max_descent_mps:g} m/s)")
 
     def _preflight(self) -> None:
+        verdict = self._verdict(self.mission)
+        for finding in verdict.reasons:
+            self.out(f"pre-flight: {finding.line()}")
+        if verdict.ok:
+            self.out("pre-flight check: ok")
+            return
+        reasons = _refusal(verdict)
+        if self.config.force:
+            self.out(f"pre-flight check REFUSED the mission, flying anyway (--force): {reasons}")
+            return
+        raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"pre-flight check refused the mission: {reasons}")
+
+    def _verdict(self, mission):
+        """The pre-flight check of ``mission`` with this flight's controller, limits and vehicle."""
         from terrafollow.safety.preflight import PreflightLimits
 
         c, lim = self.controller_params, self.limits
@@ -156,17 +175,36 @@ class _Flight:
             max_climb_mps=min(v_ver, lim.max_climb_mps), max_descent_mps=min(v_ver, lim.max_descent_mps),
             kp=float(np.max(np.asarray(c.kp, float))), stop_fraction=c.stop_fraction, period_s=c.period_s,
             acceptance_radius_m=c.acceptance_radius_m, min_clearance_m=lim.min_clearance_m)
-        verdict = self.preflight(self.terrain, self.mission, limits, self.vehicle)
-        for finding in verdict.reasons:
-            self.out(f"pre-flight: {finding.line()}")
-        if verdict.ok:
-            self.out("pre-flight check: ok")
-            return
-        reasons = "; ".join(f.message for f in verdict.errors) or "; ".join(str(f) for f in verdict.reasons)
-        if self.config.force:
-            self.out(f"pre-flight check REFUSED the mission, flying anyway (--force): {reasons}")
-            return
-        raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"pre-flight check refused the mission: {reasons}")
+        return self.preflight(self.terrain, mission, limits, self.vehicle)
+
+    def _retargeter(self) -> Retargeter | None:
+        cfg = self.config
+        if cfg.control_socket is None and not cfg.follow_gcs_missions:
+            return None
+        watcher = None
+        if cfg.follow_gcs_missions:
+            watcher = GcsMissionWatcher(self.session.now, self.out)
+            self.session.components.append(watcher)
+        control = ControlSocket(cfg.control_socket) if cfg.control_socket is not None else None
+        return Retargeter(watcher, control)
+
+    def _retarget(self, request: RouteRequest, ctrl: TerrainFollowingController, lat: float, lon: float):
+        """The controller for ``request``'s route from here if it passes the pre-flight check, else ``ctrl``."""
+        try:
+            remaining = from_current_position(request.mission, lat, lon)
+            verdict = self._verdict(remaining)
+        except TerrafollowError as exc:
+            verdict, why = None, str(exc)
+        if verdict is None or not verdict.ok:
+            why = _refusal(verdict) if verdict is not None else why
+            self.out(f"new route from {request.source} REFUSED, keeping the current one: {why}")
+            request.reply(f"refused: {why}")
+            return ctrl
+        self.out(f"new route from {request.source}: {len(request.mission.waypoints)} waypoints, "
+                 f"{remaining.length_m:.0f} m from here; pre-flight check ok, following it")
+        request.reply(f"accepted: {len(request.mission.waypoints)} waypoints, {remaining.length_m:.0f} m from here")
+        return TerrainFollowingController(self.controller_params, Route.from_mission(remaining, self.frame),
+                                          self.terrain.local_ground(self.frame), n=1)
 
     def _home(self) -> None:
         lat, lon, alt = self.session.request_home()
@@ -189,13 +227,21 @@ class _Flight:
         self.recorder.write(row, *self.stream.finish_tick(w_start))
 
     def _control_loop(self) -> None:
-        s, stream = self.session, self.stream
         ctrl = TerrainFollowingController(self.controller_params, Route.from_mission(self.mission, self.frame),
                                           self.terrain.local_ground(self.frame), n=1)
         sup = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
         watchdog = ProgressWatchdog(ctrl.route, self._progress_bound_s())
         sup.checks += [watchdog.ground_contact, watchdog.on_ground]
         sup.command_checks.append(watchdog.no_progress)
+        retarget = self._retargeter()
+        try:
+            self._follow(ctrl, sup, watchdog, retarget)
+        finally:
+            if retarget is not None:
+                retarget.close()
+
+    def _follow(self, ctrl, sup, watchdog, retarget) -> None:
+        s, stream = self.session, self.stream
         t0 = stream.start()
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
                  f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground; "
@@ -209,6 +255,12 @@ class _Flight:
             if stop is not None:
                 self._safety_stop(stop)
             tel = s.tel
+            for request in retarget.poll() if retarget is not None else ():
+                new = self._retarget(request, ctrl, tel.lat_deg, tel.lon_deg)
+                if new is not ctrl:
+                    ctrl = new
+                    # reversing onto the new route: stop from the commanded speed and regain it
+                    watchdog.restart(ctrl.route, grace_s=2.0 * self.speed_mps / self.vehicle.wpnav_accel_mps2)
             east, north = (float(v) for v in self.frame.to_local(tel.lat_deg, tel.lon_deg))
             sample = Sample(tel, t, east, north, self._altitude(), sup.ground_under(east, north), now - tel.position_t)
             row = self.recorder.row(tel, t, east, north, sample.alt_m, sample.ground_m, sample.age_s)

@@ -69,11 +69,22 @@ class ProgressWatchdog:
         self._best_m = -math.inf
         self._alt_m = math.nan
         self._since_s = 0.0
+        self._grace_s = 0.0
+
+    def restart(self, route: Route, grace_s: float = 0.0) -> None:
+        """Measure progress along a new route (re-targeting) from now on, allowing ``grace_s`` more
+        for the turn onto it (braking and accelerating again)."""
+        self.route = route
+        self._best_m = -math.inf
+        self._grace_s = float(grace_s)
 
     def update(self, t_s: float, along_m: float, alt_m: float, vertical_phase: bool) -> float:
         """Take one tick; returns how long the vehicle has made no progress, s."""
-        if along_m >= self._best_m + PROGRESS_STEP_M or not math.isfinite(self._best_m):
-            self._best_m, self._alt_m, self._since_s = along_m, alt_m, t_s
+        if not math.isfinite(self._best_m):
+            self._best_m, self._alt_m, self._since_s = along_m, alt_m, t_s + self._grace_s
+            self._grace_s = 0.0
+        elif along_m >= self._best_m + PROGRESS_STEP_M:
+            self._best_m, self._alt_m, self._since_s = along_m, alt_m, max(t_s, self._since_s)
         elif vertical_phase and abs(alt_m - self._alt_m) >= PROGRESS_STEP_ALT_M:
             self._alt_m, self._since_s = alt_m, t_s
         return t_s - self._since_s

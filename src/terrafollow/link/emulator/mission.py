@@ -10,8 +10,11 @@ Mission protocol (mavlink.io "Mission Protocol"), flight-plan missions only:
   An upload replaces the mission only once complete;
 - download: MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_ITEM_INT for each MISSION_REQUEST_INT
   (or MISSION_REQUEST); MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT / MAV_CMD_DO_SET_MISSION_CURRENT.
-- In AUTO: MISSION_CURRENT once a second and when the item changes, MISSION_ITEM_REACHED for each
-  item reached.
+- MISSION_CURRENT once a second while a mission is stored (and when the item changes), with the
+  mission size in ``total``; in AUTO, MISSION_ITEM_REACHED for each item reached.
+- :meth:`MissionProtocol.store_from_ground_station` stands for a second ground station on the link
+  (the emulator serves one client): the mission is stored and the MISSION_ACK the autopilot would
+  send that station goes out on the link, as a router would show it to the companion computer.
 
 AUTO (mode 3) flies the mission with :class:`~terrafollow.vehicle.wpnav.WaypointNavigator` (the same
 navigator as ``simulate --auto``) from the current item, with the autopilot's WPNAV_* parameters.
@@ -144,6 +147,16 @@ class MissionProtocol:
         self.copter.event(f"mission of {len(self.items)} items stored")
         self._ack(mavlink.MAV_MISSION_ACCEPTED)
 
+    def store_from_ground_station(self, items: list[StoredItem], gcs_system: int = 255, gcs_component: int = 190) -> None:
+        """Store ``items`` (seq 1..) as an upload from another ground station would, and acknowledge it to that station."""
+        self.items = list(items)
+        self.current_seq = 1
+        self.uploads += 1
+        self._nav = None
+        self.copter.event(f"mission of {len(self.items)} items stored (from ground station {gcs_system})")
+        self.wire.queue(self.wire.mav.mission_ack_encode(gcs_system, gcs_component, mavlink.MAV_MISSION_ACCEPTED,
+                                                         mavlink.MAV_MISSION_TYPE_MISSION))
+
     def _request_list(self, msg) -> None:
         if self._for_us(msg):
             self.wire.queue(self.wire.mav.mission_count_encode(255, 0, len(self.items) + 1,
@@ -207,7 +220,7 @@ class MissionProtocol:
                 self._ask(len(self._upload))
         if c.mode != "AUTO":
             self._nav = None
-        elif c.t_s - self._last_current_t >= CURRENT_INTERVAL_S:
+        if (self.items or c.mode == "AUTO") and c.t_s - self._last_current_t >= CURRENT_INTERVAL_S:
             self._send_current()
 
     # ----------------------------------------------------------------- AUTO
