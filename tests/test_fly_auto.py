@@ -3,7 +3,6 @@ Mulhacen mission flown end to end against ``simulate --auto``'s prediction."""
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,7 @@ from terrafollow.cli.main import main
 from terrafollow.control import ControllerParams
 from terrafollow.link import (EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_PILOT_TAKEOVER, EXIT_PREFLIGHT_REFUSED,
                               EXIT_SAFETY_STOP, FlyConfig)
-from terrafollow.link.auto import fly_auto
+from terrafollow.link.auto import fly_auto, plan_items
 from terrafollow.link.emulator import Emulator, EmulatorConfig, Faults
 from terrafollow.link.limits import CommandLimits
 from terrafollow.mission import load_mission
@@ -22,7 +21,7 @@ from terrafollow.sim.auto import simulate_auto
 from terrafollow.sim.log import FlightLog
 from terrafollow.terrain import Terrain
 from tests.conftest import shared_file
-from tests.test_fly import FRAME, free_port, terrain, write_mission  # noqa: F401 - the module-scoped DEM fixture
+from tests.test_fly import free_port, terrain, write_mission  # noqa: F401 - the module-scoped DEM fixture
 
 SPEEDUP = 10.0
 
@@ -154,7 +153,15 @@ def test_planned_mulhacen_flown_by_fly_auto_matches_simulate_auto(tmp_path):
         with emu:
             result = fly_auto(terrain, mission, cfg, out=lambda _: None)
     assert result.exit_code == EXIT_COMPLETE, result.reason
-    log = FlightLog.read_csv(tmp_path / "fly.csv")
-    flown = _route_figures(log.t_s, log.agl_m, log.waypoint_index)
+    # the flight's own figures: the emulated vehicle's true state from the first waypoint to the last
+    wp_seqs = [seq for seq, it in enumerate(plan_items(mission), start=1) if it.command == 16]
+    reached = {int(e.split()[2]): t for t, e in emu.events if e.startswith("mission item") and e.endswith("reached")}
+    t_first, t_last = reached[wp_seqs[0]], reached[wp_seqs[-1]]
+    truth = [x for x in emu.truth if t_first <= x.t_s <= t_last]
+    agl = np.array([x.alt_m - x.ground_m for x in truth])
+    flown = (float(np.sqrt(np.mean((agl - 40.0) ** 2))), float(np.min(agl)), t_last - t_first)
     for name, p, f in zip(("AGL RMS error", "minimum AGL", "flight time"), predicted, flown):
         assert f == pytest.approx(p, rel=0.20), f"{name}: fly --auto {f:.2f}, simulate --auto {p:.2f}"
+    # and fly's log, from telemetry, tells the same story
+    log = FlightLog.read_csv(tmp_path / "fly.csv")
+    assert _route_figures(log.t_s, log.agl_m, log.waypoint_index)[1] == pytest.approx(flown[1], abs=3.0)

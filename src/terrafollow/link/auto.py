@@ -38,12 +38,11 @@ from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import COPTER_MODES, GUIDED
 from terrafollow.link.mission_client import MissionClient, mismatches
 from terrafollow.link.outcome import (
-    EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, EXIT_PREFLIGHT_REFUSED,
-    EXIT_SAFETY_STOP, FlightStop, FlyResult,
+    EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult,
 )
 from terrafollow.link.recorder import FlightRecorder
+from terrafollow.link.runner import run_flight
 from terrafollow.link.session import Printer, Session, mode_name
-from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
@@ -98,27 +97,13 @@ class _AutoFlight:
                              if it.command in (MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND)), None)
 
     def run(self) -> FlyResult:
-        code, reason = EXIT_COMPLETE, "mission complete"
-        try:
-            self.session.connect()
-            if self.config.serve_terrain:
-                self.terrain_service = attach_to_session(self.session, self.terrain,
-                                                         self.config.terrain_budget_bytes_per_s, self.out)
-            self._prepare()
-            reason = self._monitor()
-        except FlightStop as stop:
-            code, reason = stop.code, stop.reason
-        except LinkError as exc:
-            code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
-        finally:
-            self.recorder.close()
-            if self.session.ep is not None:
-                self.session.ep.close()
-        if self.terrain_service is not None:
-            self.out(self.terrain_service.summary())
-        self.out(f"terrafollow fly --auto: exit {code}: {reason}")
+        code, reason = run_flight(self, self._fly, "terrafollow fly --auto")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, None,
                          self.config.log_path, self.config.tlog_path)
+
+    def _fly(self) -> str:
+        self._prepare()
+        return self._monitor()
 
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:

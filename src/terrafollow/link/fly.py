@@ -22,17 +22,15 @@ from typing import NoReturn
 import numpy as np
 
 from terrafollow.control import Observation, Route, TerrainFollowingController
-from terrafollow.errors import LinkError, TerrafollowError
+from terrafollow.errors import TerrafollowError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
 from terrafollow.link.config import FlyConfig
-from terrafollow.link.outcome import (
-    EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult,
-)
+from terrafollow.link.outcome import EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult
 from terrafollow.link.recorder import FlightRecorder
 from terrafollow.link.retarget import ControlSocket, GcsMissionWatcher, Retargeter, RouteRequest, from_current_position
+from terrafollow.link.runner import run_flight
 from terrafollow.link.session import Printer, Session, mode_name
-from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
@@ -79,32 +77,17 @@ class _Flight:
 
     # -------------------------------------------------------------- top level
     def run(self) -> FlyResult:
-        code, reason = EXIT_COMPLETE, "mission complete"
-        try:
-            self.session.connect()
-            if self.config.serve_terrain:
-                self.terrain_service = attach_to_session(self.session, self.terrain,
-                                                         self.config.terrain_budget_bytes_per_s, self.out)
-            self._prepare()
-            self._control_loop()
-            if self.config.land:
-                land(self.stream, "mission complete")
-                reason = "mission complete; landing (LAND)"
-            else:
-                reason = "mission complete; holding position (zero velocity)"
-        except FlightStop as stop:
-            code, reason = stop.code, stop.reason
-        except LinkError as exc:
-            code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
-        finally:
-            self.recorder.close()
-            if self.session.ep is not None:
-                self.session.ep.close()
-        if self.terrain_service is not None:
-            self.out(self.terrain_service.summary())
-        self.out(f"terrafollow fly: exit {code}: {reason}")
+        code, reason = run_flight(self, self._fly, "terrafollow fly")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, self.speed_mps,
                          self.config.log_path, self.config.tlog_path)
+
+    def _fly(self) -> str:
+        self._prepare()
+        self._control_loop()
+        if self.config.land:
+            land(self.stream, "mission complete")
+            return "mission complete; landing (LAND)"
+        return "mission complete; holding position (zero velocity)"
 
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:
