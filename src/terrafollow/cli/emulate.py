@@ -72,6 +72,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help=f"ArduPilot parameter override, ArduPilot units; known: {', '.join(sorted(ARDUCOPTER_DEFAULTS))}")
     p.add_argument("--signing-key", metavar="HEX|PASSPHRASE", help="MAVLink 2 signing: reject unsigned messages")
+    p.add_argument("--mission-items", type=int, default=700, metavar="N",
+                   help="mission storage, items with home; a larger upload gets MAV_MISSION_NO_SPACE (%(default)s)")
     p.add_argument("--terrain-spacing", type=int, metavar="M",
                    help="emulate AP_Terrain with this TERRAIN_SPACING: ask the ground station for terrain "
                         "(TERRAIN_REQUEST at 1 Hz, TERRAIN_REPORT), e.g. from `terrafollow serve-terrain`")
@@ -129,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
                                 params=parse_params(args.param), airborne_agl_m=args.airborne,
                                 signing_key=signing_key(args.signing_key) if args.signing_key else None,
                                 faults=Faults(**faults), terrain_spacing_m=args.terrain_spacing,
-                                terrain_mission=_terrain_mission(args))
+                                terrain_mission=_terrain_mission(args), mission_items_max=args.mission_items)
         ground = terrain.height_m if terrain is not None else None
         emu = Emulator(config, ground=ground)
         print(f"emulating ArduCopter (system 1) on {args.listen}, home {home_lat:.7f}, {home_lon:.7f} at "
