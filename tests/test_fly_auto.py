@@ -165,3 +165,12 @@ def test_planned_mulhacen_flown_by_fly_auto_matches_simulate_auto(tmp_path):
     # and fly's log, from telemetry, tells the same story
     log = FlightLog.read_csv(tmp_path / "fly.csv")
     assert _route_figures(log.t_s, log.agl_m, log.waypoint_index)[1] == pytest.approx(flown[1], abs=3.0)
+
+
+def test_land_after_a_plan_without_end_item(tmp_path, terrain):  # noqa: F811
+    source = write_mission(tmp_path, [(0.0, 0.0), (200.0, 0.0)])
+    plan = write_planned(plan_mission(terrain, load_mission(source), PlanParams(agl_m=40.0, tolerance_m=3.0)),
+                         tmp_path / "short.plan")
+    result, emu, _, _ = run_auto(tmp_path, terrain, plan, land=True)
+    assert result.exit_code == EXIT_COMPLETE and "LAND" in result.reason
+    assert emu.mode == "LAND"

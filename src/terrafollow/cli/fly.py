@@ -39,7 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_controller_arguments(p)
     p.set_defaults(steering="leg")
     a = p.add_argument_group("pre-planned AUTO mission")
-    a.add_argument("--auto", action="store_true", help="fly --plan in AUTO instead of following terrain in GUIDED")
+    a.add_argument("--auto", action="store_true",
+                   help="fly --plan in AUTO instead of following terrain in GUIDED (the controller options do not apply; "
+                        "--land lands after the last waypoint of a plan without RTL/LAND)")
     a.add_argument("--plan", metavar="PLAN", help="planned mission (.plan, .waypoints, .csv, .kml) for --auto")
     r = p.add_argument_group("re-targeting in flight (GUIDED)")
     r.add_argument("--control-socket", type=Path, metavar="PATH",

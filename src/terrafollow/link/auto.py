@@ -20,8 +20,8 @@
    jump, ground off the DEM (under the vehicle or within stopping distance): BRAKE (LOITER if
    refused) and exit 13 (the clearance is not checked during the plan's own final RTL / LAND); low
    battery: LAND and exit 13;
-6. complete when the last waypoint is reached (the vehicle then holds in AUTO), or, when the plan
-   ends with RTL or LAND, when the vehicle has landed and disarmed.
+6. complete when the last waypoint is reached (the vehicle then holds in AUTO, or lands with
+   ``config.land``), or, when the plan ends with RTL or LAND, when the vehicle has landed and disarmed.
 """
 
 from __future__ import annotations
@@ -103,7 +103,11 @@ class _AutoFlight:
 
     def _fly(self) -> str:
         self._prepare()
-        return self._monitor()
+        reason = self._monitor()
+        if self.config.land and self.end_seq is None:
+            self.session.set_mode(COPTER_MODES["LAND"])
+            reason = "mission complete; landing (LAND, as --land asks)"
+        return reason
 
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:
