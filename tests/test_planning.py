@@ -211,7 +211,8 @@ def test_cli_prints_the_figures(tmp_path, capsys):
     mission = shared_file("missions", "calicanto_rural.kml")
     out = tmp_path / "c.waypoints"
     assert main(["plan", "--dem", str(dem), "--mission", str(mission), "--agl", "40", "--tolerance", "5",
-                 "--out", str(out)]) == 0
+                 "--out", str(out), "--predict"]) == 0
     text = capsys.readouterr().out
     assert "planned:" in text and "worst AGL deviation" in text and "minimum clearance" in text
+    assert "predicted in AUTO" in text
     assert out.read_text().startswith("QGC WPL 110")

@@ -63,6 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=None, metavar="MPS",
                    help="horizontal speed, m/s (default: the mission file's, else WPNAV_SPEED's 10)")
     add_plan_arguments(p)
+    p.add_argument("--predict", action="store_true",
+                   help="also fly the written plan in simulated AUTO (simulate --auto) and print what it predicts: "
+                        "AUTO blends corners, so the flown height leaves the straight legs near waypoints")
     p.add_argument("--out", type=Path, required=True, metavar="PLAN",
                    help=f"output file; its extension picks the format ({', '.join(WRITERS)})")
     p.set_defaults(func=run)
@@ -89,4 +92,21 @@ def run(args: argparse.Namespace) -> int:
     for note in planned.notes:
         print(f"note: {note}")
     print(f"written: {path}")
+    if args.predict:
+        _predict(args, path, agl)
     return 0
+
+
+def _predict(args: argparse.Namespace, path: Path, agl: float) -> None:
+    """Fly the written plan with ``simulate --auto`` and print the flown figures."""
+    import numpy as np
+
+    from terrafollow.sim.auto import simulate_auto
+
+    with open_dem(args) as terrain:
+        log = simulate_auto(terrain, load_mission(path), agl).log
+    on_route = log.waypoint_index >= 1
+    err = log.agl_m[on_route] - agl
+    print(f"predicted in AUTO (simulate --auto, default vehicle): AGL RMS error {np.sqrt(np.mean(err ** 2)):.2f} m, "
+          f"worst {np.max(np.abs(err)):.2f} m, minimum AGL {np.min(log.agl_m[on_route]):.1f} m, "
+          f"{log.t_s[on_route][-1] - log.t_s[on_route][0]:.0f} s from the first waypoint to the last")
