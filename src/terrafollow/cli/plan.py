@@ -33,7 +33,7 @@ def add_plan_arguments(parser: argparse.ArgumentParser) -> None:
                         "(frame 0, the DEM's datum) (%(default)s)")
     g.add_argument("--max-items", type=int, default=d.max_items, metavar="N",
                    help="the autopilot's mission storage in items, home included; ArduCopter's depends on the board "
-                        "(~700 with 16 kB storage, 84 on APM 2.x, more with BRD_SD_MISSION) (%(default)s)")
+                        "(15 bytes an item: ~700 with 16 kB storage, fewer on APM 2.x, thousands with BRD_SD_MISSION) (%(default)s)")
     g.add_argument("--dem-accuracy", type=float, default=d.dem_accuracy_m, metavar="M",
                    help="the DEM product's stated vertical accuracy, 1-sigma m, added to its interpolation "
                         "uncertainty (%(default)s: not known)")

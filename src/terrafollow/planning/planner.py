@@ -60,9 +60,10 @@ MAV_FRAME_MISSION = 2
 DEFAULT_MAX_ITEMS = 500
 """Conservative default of the autopilot's mission storage, items including home.
 
-ArduPilot stores 15 bytes per item in the board's parameter storage: the count depends on the
-board (about 700 on 16 kB-storage boards such as the Pixhawk 1, 84 on 4 kB APM boards, thousands
-with BRD_SD_MISSION on an SD card). ArduCopter answers a larger upload with MAV_MISSION_NO_SPACE."""
+ArduPilot stores 15-byte records in the board's mission storage area (AP_Mission: (area - 4) / 15
+items, home included): about 700 on 16 kB-storage boards such as the Pixhawk 1, fewer on the old
+4 kB-EEPROM APM boards, thousands with BRD_SD_MISSION on an SD card. ArduCopter answers a larger
+upload with MAV_MISSION_NO_SPACE."""
 
 DEFAULT_SPEED_MPS = 10.0
 """ArduCopter's WPNAV_SPEED default, 1000 cm/s: the mission speed when neither the user nor the file gives one."""
