@@ -3,6 +3,7 @@ ground station replaces the current one after the pre-flight check; a refused on
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 
@@ -12,7 +13,6 @@ import pytest
 from terrafollow.cli.main import main
 from terrafollow.link import EXIT_COMPLETE, FlyConfig, fly
 from terrafollow.link.emulator import Emulator, EmulatorConfig
-from terrafollow.link.emulator.mission import StoredItem
 from terrafollow.link.limits import CommandLimits
 from terrafollow.link.retarget import send_route
 from terrafollow.mission import load_mission
@@ -73,17 +73,87 @@ def test_control_socket_route_is_checked_then_followed(tmp_path, terrain):  # no
     assert not sock.exists()
 
 
-def test_mission_uploaded_by_the_ground_station_becomes_the_route(tmp_path, terrain):  # noqa: F811
+class Router:
+    """A UDP router as mavlink-router runs on a companion computer: the vehicle's messages go to every
+    client, each client's to the vehicle."""
+
+    def __init__(self, clients: list[int]) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.clients = [("127.0.0.1", p) for p in clients]
+        self.vehicle = None
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        self.sock.settimeout(0.05)
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            if addr in self.clients:
+                if self.vehicle is not None:
+                    self.sock.sendto(data, self.vehicle)
+            else:
+                self.vehicle = addr
+                for client in self.clients:
+                    self.sock.sendto(data, client)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=2.0)
+        self.sock.close()
+
+
+def _gcs_upload(conn, items) -> int:
+    """A ground station's upload with pymavlink: MISSION_COUNT, an item per request, the MISSION_ACK type."""
+    assert conn.wait_heartbeat(timeout=10.0) is not None  # udpin learns where the router is
+    conn.mav.mission_count_send(1, 1, len(items) + 1, 0)
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end:
+        msg = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True, timeout=0.5)
+        if msg is None or msg.target_system != 255:
+            continue
+        if msg.get_type() == "MISSION_ACK":
+            return int(msg.type)
+        lat, lon, alt, cmd, frame = items[msg.seq - 1] if msg.seq > 0 else (HOME[0], HOME[1], 0.0, 16, 0)
+        conn.mav.mission_item_int_send(1, 1, msg.seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(round(lat * 1e7)),
+                                       int(round(lon * 1e7)), alt, 0)
+    raise AssertionError("no MISSION_ACK from the vehicle")
+
+
+def test_mission_uploaded_by_a_ground_station_on_the_same_link_becomes_the_route(tmp_path, terrain):  # noqa: F811
+    from pymavlink import mavutil
+
     first = write_mission(tmp_path, [(0.0, 0.0), (300.0, 0.0)], "first.waypoints")
-    emu, thread, box, lines = _start(tmp_path, terrain, first, follow_gcs_missions=True)
+    fly_port, gcs_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
+    router = Router([fly_port, gcs_port])
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+    emu = Emulator(EmulatorConfig(listen=f"udpout:127.0.0.1:{router.port}", home_lat_deg=HOME[0], home_lon_deg=HOME[1],
+                                  home_alt_m=terrain.height_m(*HOME), speedup=SPEEDUP, airborne_agl_m=AGL_M),
+                   ground=terrain.height_m).start()
+    lines: list[str] = []
+    cfg = FlyConfig(connect=f"udpin:127.0.0.1:{fly_port}", controller=controller(), speedup=SPEEDUP,
+                    limits=CommandLimits(min_clearance_m=MIN_CLEARANCE_M), log_path=tmp_path / "fly.csv",
+                    tlog_path=tmp_path / "fly.tlog", heartbeat_timeout_s=10.0, source_system=200,
+                    follow_gcs_missions=True)
+    box: dict = {}
+    thread = threading.Thread(target=lambda: box.update(result=fly(terrain, load_mission(first), cfg, out=lines.append)),
+                              daemon=True)
+    thread.start()
     try:
         assert _wait(lambda: emu.mission_time_s is not None and emu.mission_time_s > 10.0)
         lat, lon = FRAME.to_geodetic([100.0, 100.0], [-100.0, -250.0])
-        emu.mission.store_from_ground_station(
-            [StoredItem(16, 10, (0.0, 0.0, 0.0, 0.0, float(la), float(lo), AGL_M)) for la, lo in zip(lat, lon)])
+        route = [(float(la), float(lo), AGL_M, 16, 10) for la, lo in zip(lat, lon)]
+        assert _gcs_upload(gcs, route) == 0  # MAV_MISSION_ACCEPTED
         thread.join(timeout=120.0)
     finally:
         emu.stop()
+        router.close()
+        gcs.close()
     assert box["result"].exit_code == EXIT_COMPLETE, lines[-4:]
     assert any("new route from mission uploaded to the autopilot" in line for line in lines)
     east, north = _final_en(emu)

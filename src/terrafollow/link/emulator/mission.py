@@ -12,9 +12,8 @@ Mission protocol (mavlink.io "Mission Protocol"), flight-plan missions only:
   (or MISSION_REQUEST); MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT / MAV_CMD_DO_SET_MISSION_CURRENT.
 - MISSION_CURRENT once a second while a mission is stored (and when the item changes), with the
   mission size in ``total``; in AUTO, MISSION_ITEM_REACHED for each item reached.
-- :meth:`MissionProtocol.store_from_ground_station` stands for a second ground station on the link
-  (the emulator serves one client): the mission is stored and the MISSION_ACK the autopilot would
-  send that station goes out on the link, as a router would show it to the companion computer.
+- Every answer goes to the station that asked (its system and component); one upload at a time, a
+  second station's MISSION_COUNT meanwhile is answered MAV_MISSION_DENIED.
 
 AUTO (mode 3) flies the mission with :class:`~terrafollow.vehicle.wpnav.WaypointNavigator` (the same
 navigator as ``simulate --auto``) from the current item, with the autopilot's WPNAV_* parameters.
@@ -80,6 +79,8 @@ class MissionProtocol:
         self._last_current_t = -math.inf
         self._sent_current = -1
         self.uploads = 0
+        self._peer = (255, 0)  # (system, component) of the station in the last exchange
+        self._uploader = (255, 0)  # the station uploading now
 
     def install(self, dispatcher: Dispatcher) -> None:
         dispatcher.on_message("MISSION_COUNT", self._count)
@@ -98,16 +99,23 @@ class MissionProtocol:
     def _for_us(self, msg) -> bool:
         return msg.target_system in (0, 1) and getattr(msg, "mission_type", 0) == mavlink.MAV_MISSION_TYPE_MISSION
 
-    def _ack(self, result: int) -> None:
-        self.wire.queue(self.wire.mav.mission_ack_encode(255, 0, result, mavlink.MAV_MISSION_TYPE_MISSION))
+    def _ack(self, result: int, to: tuple[int, int] | None = None) -> None:
+        """MISSION_ACK to ``to`` (system, component), by default the station of the current exchange."""
+        peer = to or self._peer
+        self.wire.queue(self.wire.mav.mission_ack_encode(*peer, result, mavlink.MAV_MISSION_TYPE_MISSION))
 
     def _ask(self, seq: int) -> None:
         self._upload_last_request = self.copter.t_s
-        self.wire.queue(self.wire.mav.mission_request_int_encode(255, 0, seq, mavlink.MAV_MISSION_TYPE_MISSION))
+        self.wire.queue(self.wire.mav.mission_request_int_encode(*self._uploader, seq, mavlink.MAV_MISSION_TYPE_MISSION))
 
     def _count(self, msg) -> None:
         if not self._for_us(msg):
             return
+        self._peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self._upload is not None and self._peer != self._uploader:
+            self._ack(mavlink.MAV_MISSION_DENIED)  # one upload at a time (ArduPilot: "busy")
+            return
+        self._uploader = self._peer
         count = int(msg.count)
         limit = int(self.copter.config.mission_items_max)
         if count > limit:
@@ -125,8 +133,9 @@ class MissionProtocol:
         self._ask(0)
 
     def _item(self, msg) -> None:
-        if not self._for_us(msg) or self._upload is None:
+        if not self._for_us(msg) or self._upload is None or (msg.get_srcSystem(), msg.get_srcComponent()) != self._uploader:
             return
+        self._peer = self._uploader
         expected = len(self._upload)
         if int(msg.seq) != expected:
             self._ask(expected)  # out of sequence: ask again for the one wanted
@@ -147,24 +156,16 @@ class MissionProtocol:
         self.copter.event(f"mission of {len(self.items)} items stored")
         self._ack(mavlink.MAV_MISSION_ACCEPTED)
 
-    def store_from_ground_station(self, items: list[StoredItem], gcs_system: int = 255, gcs_component: int = 190) -> None:
-        """Store ``items`` (seq 1..) as an upload from another ground station would, and acknowledge it to that station."""
-        self.items = list(items)
-        self.current_seq = 1
-        self.uploads += 1
-        self._nav = None
-        self.copter.event(f"mission of {len(self.items)} items stored (from ground station {gcs_system})")
-        self.wire.queue(self.wire.mav.mission_ack_encode(gcs_system, gcs_component, mavlink.MAV_MISSION_ACCEPTED,
-                                                         mavlink.MAV_MISSION_TYPE_MISSION))
-
     def _request_list(self, msg) -> None:
         if self._for_us(msg):
-            self.wire.queue(self.wire.mav.mission_count_encode(255, 0, len(self.items) + 1,
+            self._peer = (msg.get_srcSystem(), msg.get_srcComponent())
+            self.wire.queue(self.wire.mav.mission_count_encode(*self._peer, len(self.items) + 1,
                                                                mavlink.MAV_MISSION_TYPE_MISSION))
 
     def _request(self, msg) -> None:
         if not self._for_us(msg):
             return
+        self._peer = (msg.get_srcSystem(), msg.get_srcComponent())
         seq = int(msg.seq)
         if seq > len(self.items):
             self._ack(mavlink.MAV_MISSION_INVALID_SEQUENCE)
@@ -176,11 +177,12 @@ class MissionProtocol:
             item = self.items[seq - 1]
         p = item.params
         self.wire.queue(self.wire.mav.mission_item_int_encode(
-            255, 0, seq, item.frame, item.command, int(seq == self.current_seq), 1, p[0], p[1], p[2], p[3],
+            *self._peer, seq, item.frame, item.command, int(seq == self.current_seq), 1, p[0], p[1], p[2], p[3],
             int(round(p[4] * 1e7)), int(round(p[5] * 1e7)), p[6], mavlink.MAV_MISSION_TYPE_MISSION))
 
     def _clear(self, msg) -> None:
         if self._for_us(msg):
+            self._peer = (msg.get_srcSystem(), msg.get_srcComponent())
             self.items, self.current_seq = [], 1
             self._nav = None
             self._ack(mavlink.MAV_MISSION_ACCEPTED)
@@ -215,7 +217,7 @@ class MissionProtocol:
                 self._upload = None
                 self.wire.statustext(mavlink.MAV_SEVERITY_WARNING, "Mission upload timeout")
                 c.event("mission upload timed out; the old mission is kept")
-                self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED)
+                self._ack(mavlink.MAV_MISSION_OPERATION_CANCELLED, self._uploader)
             elif c.t_s - self._upload_last_request > REQUEST_RETRY_S:
                 self._ask(len(self._upload))
         if c.mode != "AUTO":
