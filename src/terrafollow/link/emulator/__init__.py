@@ -15,15 +15,19 @@ ArduCopter mode numbers in ``custom_mode``. What it does, after ArduCopter:
 - MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, PARAM_REQUEST_READ/LIST, PARAM_SET; a
   parameter set while in a mode takes effect at the next mode entry (ArduCopter re-initialises
   its position controller from the parameters at mode entry);
-- GLOBAL_POSITION_INT, SYS_STATUS (battery), HOME_POSITION, LOCAL_POSITION_NED, STATUSTEXT.
+- GLOBAL_POSITION_INT, SYS_STATUS (battery), HOME_POSITION, LOCAL_POSITION_NED, STATUSTEXT;
+- the mission protocol (upload, download, clear, set-current, MISSION_CURRENT, MISSION_ITEM_REACHED,
+  NO_SPACE beyond ``mission_items_max``) and AUTO, flown by the simulator's waypoint navigator.
 
 Time runs ``speedup`` times faster than the wall clock; ``time_boot_ms`` is vehicle time.
-Faults (:class:`Faults`) are timed in vehicle seconds after the first GUIDED velocity setpoint.
+Faults (:class:`Faults`) are timed in vehicle seconds after the first GUIDED velocity setpoint
+(or the first entry into AUTO).
 
 Modules: ``config`` (EmulatorConfig), ``copter`` (state, flight modes, physics), ``wire`` (socket,
 outbox, link faults), ``faults`` (Faults, vehicle-side fault injection), ``dispatch`` (message and
 command handler registry), ``guided`` (GUIDED commands), ``params`` (parameter protocol),
-``streams`` (telemetry), ``core`` (Emulator: the composition and its loop). A new protocol is a
+``streams`` (telemetry), ``mission`` (mission protocol and AUTO, with the simulator's waypoint
+navigator), ``core`` (Emulator: the composition and its loop). A new protocol is a
 module with a class whose ``install(dispatcher)`` registers its handlers, added in ``Emulator.__init__``.
 """
 
