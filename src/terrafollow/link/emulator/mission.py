@@ -256,6 +256,7 @@ class MissionProtocol:
         self._nav = WaypointNavigator(items, self._nav_params, c.position_m.copy(), c.home_enu.copy(),
                                       ground=c.ground_m, lead_s=response_lead_s(vehicle))
         self._nav_t0 = c.t_s
+        self._reached: set[int] = set()
         if c.setpoint_t0 is None:
             c.setpoint_t0 = c.t_s
         c.event(f"AUTO from mission item {self.current_seq}")
@@ -271,6 +272,9 @@ class MissionProtocol:
                 return
         target = self._nav.update(c.t_s - self._nav_t0, pos)
         for seq in target.reached:
+            if seq in self._reached:
+                continue  # RTL is flown as climb, return and land: one item, reached once
+            self._reached.add(seq)
             self.wire.queue(self.wire.mav.mission_item_reached_encode(seq))
             c.event(f"mission item {seq} reached")
         if target.current_seq != self.current_seq and not target.complete:
