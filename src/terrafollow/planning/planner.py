@@ -18,10 +18,10 @@ both narrowed at each sample by how far the ground between two samples can bulge
 
 Breakpoints are chosen greedily: from the last waypoint the leg is extended sample by sample while
 a slope exists that stays in the band (the intersection of the slopes allowed by every sample
-passed); it ends at the farthest such sample, at the altitude nearest the wanted AGL the slope
-interval allows. Source waypoints always end a leg (they are corners). Greedy farthest-reach with a
-free end altitude is not guaranteed minimal, but it never places a waypoint a longer leg could
-have skipped from the same start.
+passed); it ends at the farthest such sample, at the end altitude (within the slope interval) from
+which the next leg reaches farthest, with one step of look-ahead. Source waypoints always end a leg
+(they are corners). This is not guaranteed minimal, but it never places a waypoint a longer leg
+could have skipped from the same start.
 
 Climb and descent: ArduCopter flies a leg at the horizontal speed unless its vertical component
 would exceed WPNAV_SPEED_UP / WPNAV_SPEED_DN (AC_WPNav / SCurve ``kinematic_limit``). Legs are first
@@ -270,18 +270,17 @@ def _breakpoints(d: NDArray[np.float64], lower: NDArray[np.float64], upper: NDAr
                  descent_grade: NDArray[np.float64]) -> tuple[list[int], list[float], list[bool]]:
     """Greedy farthest-reach piecewise-linear fit in [lower, upper] (arrays (K,) over samples at distances d).
 
-    Returns sample indices of the breakpoints, their altitudes and, per leg, whether it is steeper
-    than the grade limits (``climb_grade``/``descent_grade`` per sample, of the leg the sample is on).
+    From each breakpoint the leg goes to the farthest sample some slope reaches while staying in the
+    band; of the end altitudes that slope range allows (5 spread over it, and the one nearest the
+    wanted height), the one from which the next leg reaches farthest is taken (ties: nearest the
+    wanted height). Returns sample indices of the breakpoints, their altitudes and, per leg, whether
+    it is steeper than the grade limits (``climb_grade``/``descent_grade``, per sample).
     """
     is_corner = np.zeros(d.size, bool)
     is_corner[corners] = True
-    ks = [0]
-    zs = [float(np.clip(wanted[0], lower[0], upper[0]))]
-    steep: list[bool] = []
-    k0 = 0
-    while k0 < d.size - 1:
-        z0 = zs[-1]
-        end, z_end, limited = None, None, True
+    last = d.size - 1
+
+    def reach(k0: int, z0: float) -> tuple[int, float, float, bool] | None:
         for use_limits in (True, False):
             lo, hi = (-descent_grade[k0 + 1], climb_grade[k0 + 1]) if use_limits else (-np.inf, np.inf)
             best = None
@@ -293,22 +292,38 @@ def _breakpoints(d: NDArray[np.float64], lower: NDArray[np.float64], upper: NDAr
                 hi = min(hi, (upper[j] - z0) / dd)
                 if lo > hi:
                     break
-                best = (j, lo, hi)
+                best = (j, lo, hi, use_limits)
                 if is_corner[j]:
                     break
             if best is not None:
-                j, lo, hi = best
-                dd = d[j] - d[k0]
-                slope = float(np.clip((wanted[j] - z0) / dd, lo, hi))
-                end, z_end, limited = j, z0 + slope * dd, use_limits
-                break
-        if end is None:
+                return best
+        return None
+
+    ks = [0]
+    zs = [float(np.clip(wanted[0], lower[0], upper[0]))]
+    steep: list[bool] = []
+    k0 = 0
+    while k0 < last:
+        z0 = zs[-1]
+        found = reach(k0, z0)
+        if found is None:
             raise PlanError(f"no straight leg from {d[k0]:.0f} m along the route stays in the band to the next "
                             f"sample {d[k0 + 1] - d[k0]:.2f} m on")
-        ks.append(end)
+        j, lo, hi, limited = found
+        dd = d[j] - d[k0]
+        centred = float(np.clip((wanted[j] - z0) / dd, lo, hi))
+        slopes = [centred] if j == last or not np.isfinite(hi - lo) else [centred, *np.linspace(lo, hi, 5)]
+        best_key, z_end = None, z0 + centred * dd
+        for slope in slopes:
+            z = z0 + slope * dd
+            nxt = reach(j, z) if j < last else None
+            key = (nxt[0] if nxt is not None else (last if j == last else -1), -abs(z - wanted[j]))
+            if best_key is None or key > best_key:
+                best_key, z_end = key, z
+        ks.append(j)
         zs.append(float(z_end))
         steep.append(not limited)
-        k0 = end
+        k0 = j
     return ks, zs, steep
 
 
