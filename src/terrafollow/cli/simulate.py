@@ -20,13 +20,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from terrafollow import __version__
-from terrafollow.analysis.figures import save_flight_figures
-from terrafollow.analysis.metrics import flight_metrics, ground_contacts
-from terrafollow.analysis.summary import format_comparison, format_metrics
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
-from terrafollow.sim.auto import simulate_auto
-from terrafollow.sim.simulator import simulate
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,8 +40,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.figures import save_flight_figures
+    from terrafollow.analysis.metrics import flight_metrics, ground_contacts
+    from terrafollow.analysis.summary import format_comparison, format_metrics
     from terrafollow.cli.common import open_dem
     from terrafollow.report import DemSpec, load_run, write_report
+    from terrafollow.sim.auto import simulate_auto
+    from terrafollow.sim.simulator import simulate
 
     if args.auto is not None:
         if args.mission is not None or args.compare:
