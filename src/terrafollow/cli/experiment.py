@@ -22,7 +22,6 @@ import numpy as np
 
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
-from terrafollow.sim.simulator import simulate
 
 
 def _distances(text: str) -> np.ndarray:
@@ -52,8 +51,6 @@ def register(sub: argparse._SubParsersAction) -> None:
             q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
                            help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
         q.set_defaults(func=run)
-    from terrafollow.analysis.modes import CONTROLLERS
-
     q = kinds.add_parser("modes", help="real-time following vs pre-planned AUTO missions at several tolerances")
     add_flight_arguments(q)
     q.set_defaults(speed=10.0)
@@ -61,11 +58,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--tolerances", type=_distances, default=_distances("2,5,10"), metavar="SPEC",
                    help="plan tolerances, m: a comma list or START:STOP:STEP (2,5,10)")
     q.add_argument("--controllers", default="paper", metavar="NAMES",
-                   help=f"real-time controllers, comma-separated, of: {', '.join(CONTROLLERS)} (%(default)s)")
+                   help="real-time controllers, comma-separated: names in terrafollow.analysis.modes.CONTROLLERS "
+                        "(%(default)s)")
     q.set_defaults(func=run_modes)
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.sim.simulator import simulate
     from terrafollow.analysis.experiments import (
         adjustment_experiment,
         adjustment_markdown,
@@ -130,6 +129,7 @@ def _report(args: argparse.Namespace, terrain, setup, flights: list) -> None:
 
 
 def run_modes(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.experiments import write_rows_csv
     from terrafollow.analysis.modes import CONTROLLERS, modes_experiment, modes_markdown
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]

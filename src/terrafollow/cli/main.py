@@ -27,8 +27,14 @@ COMMANDS: dict[str, str] = {
     "demo": "fly the built-in scenario (Jacksboro DEM) and write its figures",
     "emulate": "run a MAVLink vehicle emulator (ArduCopter GUIDED subset) to try `fly`",
     "experiment": "reproduce the paper's tables (look-ahead sweep, with/without adjustment)",
+    "export-track": "write the flown 3-D track as KML, GPX or CZML (per-point AGL)",
     "fly": "fly a mission on ArduCopter over MAVLink (companion computer)",
+    "plan": "terrain-adjusted AUTO mission (.plan, .waypoints, .kml, .csv)",
     "profile": "ground profile along a mission's route (CSV + PNG)",
+    "replay": "replay a real flight's setpoints on the vehicle model; --closed-loop re-flies it",
+    "report": "offline HTML report of simulated or flown runs (map, profiles, metrics)",
+    "retarget": "give a running `fly --control-socket` a new route",
+    "serve-terrain": "answer ArduPilot's TERRAIN_REQUESTs from the DEM (native terrain following)",
     "simulate": "fly a mission over a DEM in simulation (log, metrics, figures)",
     "tune": "step response, gain search, mission sweeps, auto-tuning, identification",
 }
@@ -48,7 +54,7 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, help_ in COMMANDS.items():
         if name in full:
-            importlib.import_module(f"terrafollow.cli.{name}").register(sub)
+            importlib.import_module(f"terrafollow.cli.{name.replace('-', '_')}").register(sub)
         else:
             sub.add_parser(name, help=help_, add_help=False)
     return parser

@@ -16,10 +16,8 @@ from pathlib import Path
 
 from terrafollow.cli._options import add_mission_arguments, target_agl_m
 from terrafollow.cli.common import add_dem_arguments, open_dem
-from terrafollow.mission import load_mission
 from terrafollow.errors import ConfigurationError
-from terrafollow.planning import PlanParams, plan_mission, write_planned
-from terrafollow.planning.writers import WRITERS
+from terrafollow.planning.params import PLAN_SUFFIXES, PlanParams
 
 DEFAULT_TOLERANCE_M = 5.0
 
@@ -67,14 +65,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also fly the written plan in simulated AUTO (simulate --auto) and print what it predicts: "
                         "AUTO blends corners, so the flown height leaves the straight legs near waypoints")
     p.add_argument("--out", type=Path, required=True, metavar="PLAN",
-                   help=f"output file; its extension picks the format ({', '.join(WRITERS)})")
+                   help=f"output file; its extension picks the format ({', '.join(PLAN_SUFFIXES)})")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.out.suffix.lower() not in WRITERS:
+    from terrafollow.mission import load_mission
+    from terrafollow.planning import plan_mission, write_planned
+
+    if args.out.suffix.lower() not in PLAN_SUFFIXES:
         raise ConfigurationError(f"--out {args.out}: unknown plan format {args.out.suffix or '(no extension)'!r}; "
-                                 f"use one of {', '.join(WRITERS)}")
+                                 f"use one of {', '.join(PLAN_SUFFIXES)}")
     mission = load_mission(args.mission)
     agl = target_agl_m(args, mission)
     with open_dem(args) as terrain:
@@ -101,6 +102,7 @@ def _predict(args: argparse.Namespace, path: Path, agl: float) -> None:
     """Fly the written plan with ``simulate --auto`` and print the flown figures."""
     import numpy as np
 
+    from terrafollow.mission import load_mission
     from terrafollow.sim.auto import simulate_auto
 
     with open_dem(args) as terrain:

@@ -4,18 +4,31 @@
 writes QGroundControl ``.plan``, ``QGC WPL 110``, KML or CSV by extension.
 """
 
-from terrafollow.planning.planner import (
-    DEFAULT_MAX_ITEMS,
-    Item,
-    LegCheck,
-    PlanError,
-    PlannedMission,
-    PlanParams,
-    check_legs,
-    dem_uncertainty_m,
-    plan_mission,
-)
-from terrafollow.planning.writers import write_planned
+from __future__ import annotations
 
-__all__ = ["DEFAULT_MAX_ITEMS", "Item", "LegCheck", "PlanError", "PlanParams", "PlannedMission", "check_legs",
-           "dem_uncertainty_m", "plan_mission", "write_planned"]
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from terrafollow.planning.params import DEFAULT_MAX_ITEMS, PlanError, PlanParams
+    from terrafollow.planning.planner import Item, LegCheck, PlannedMission, check_legs, dem_uncertainty_m, plan_mission
+    from terrafollow.planning.writers import write_planned
+
+# Names are imported on first use (PEP 562): the command line reads PlanParams' defaults without
+# loading the planner's numerics and the mission readers.
+_MODULE_OF = {"DEFAULT_MAX_ITEMS": "params", "PlanError": "params", "PlanParams": "params", "Item": "planner",
+              "LegCheck": "planner", "PlannedMission": "planner", "check_legs": "planner",
+              "dem_uncertainty_m": "planner", "plan_mission": "planner", "write_planned": "writers"}
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _MODULE_OF:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -29,6 +29,7 @@ from pathlib import Path
 from xml.sax.saxutils import escape
 
 from terrafollow.errors import ConfigurationError
+from terrafollow.planning.params import PLAN_SUFFIXES
 from terrafollow.planning.planner import MAV_FRAME_GLOBAL_RELATIVE_ALT, PlannedMission
 
 QGC_FIRMWARE_ARDUPILOT = 3
@@ -137,6 +138,7 @@ def write_csv(planned: PlannedMission, path: str | os.PathLike[str]) -> Path:
 
 
 WRITERS = {".plan": write_plan, ".waypoints": write_wpl, ".txt": write_wpl, ".kml": write_kml, ".csv": write_csv}
+assert tuple(WRITERS) == PLAN_SUFFIXES
 
 
 def write_planned(planned: PlannedMission, path: str | os.PathLike[str]) -> Path:
