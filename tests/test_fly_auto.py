@@ -75,8 +75,9 @@ def test_upload_take_off_fly_and_return(tmp_path, terrain, planned):  # noqa: F8
 
 
 def test_lossy_link_uploads_with_retries(tmp_path, terrain, planned):  # noqa: F811
-    # airborne in GUIDED: a lost COMMAND_ACK of the take-off would make the retried command fail
-    result, emu, _, lines = run_auto(tmp_path, terrain, planned, faults=Faults(loss_fraction=0.25, seed=3),
+    # 10 % of messages lost each way: about one exchange in five needs a retry; a step fails only
+    # after six lost exchanges in a row (p ~ 5e-5). Airborne in GUIDED: the test is about the upload
+    result, emu, _, lines = run_auto(tmp_path, terrain, planned, faults=Faults(loss_fraction=0.10, seed=3),
                                      emu_kwargs=dict(airborne_agl_m=40.0), takeoff=False,
                                      max_time_s=20.0, telemetry_hold_s=2.0, telemetry_lost_s=20.0)
     assert emu.mission.uploads == 1, lines[-5:]

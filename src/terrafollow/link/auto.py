@@ -128,10 +128,13 @@ class _AutoFlight:
                  f"are above it), autopilot home altitude {alt:.1f} m AMSL")
         self._preflight()
         self.out(f"uploading {len(self.items)} mission items (+ home)")
-        self.client.upload(self.items, (lat, lon, self.ground_home_m))
+        acked = self.client.upload(self.items, (lat, lon, self.ground_home_m))
+        if not acked:
+            self.out("no MISSION_ACK after the last item: reading the mission back to see whether it was stored")
         diff = mismatches(self.items, self.client.download())
         if diff:
-            raise LinkError("mission read back differs from the upload: " + "; ".join(diff[:3]))
+            raise LinkError(("mission upload not acknowledged and " if not acked else "")
+                            + "mission read back differs from the upload: " + "; ".join(diff[:3]))
         self.out(f"mission uploaded and verified ({len(self.items)} items)")
         self.recorder.open(cfg.log_path)
         self._enter_auto()

@@ -6,7 +6,8 @@ MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_REQUEST_INT for each item an
 MISSION_ACK. Each step waits ``timeout_s`` (the protocol's default 1.5 s) for the answer and
 repeats the last message up to ``retries`` (5) times; a vehicle still silent, or a MISSION_ACK
 other than ACCEPTED (MAV_MISSION_NO_SPACE when the mission does not fit, ...), is a LinkError
-naming the step. Item 0 is home: ArduPilot replaces it with its own, so it is sent as the planned
+naming the step, except a final MISSION_ACK that never comes: the vehicle may have stored the
+mission and the ACK been lost, which only reading it back can tell. Item 0 is home: ArduPilot replaces it with its own, so it is sent as the planned
 home and not compared on read-back.
 """
 
@@ -83,8 +84,12 @@ class MissionClient:
         self.s.ep.send(msg)
 
     # -------------------------------------------------------------- upload
-    def upload(self, items: Sequence, home: tuple[float, float, float]) -> None:
-        """Upload ``items`` (objects with ``command``, ``frame``, ``params``: seq 1..) after ``home`` (lat, lon, alt)."""
+    def upload(self, items: Sequence, home: tuple[float, float, float]) -> bool:
+        """Upload ``items`` (objects with ``command``, ``frame``, ``params``: seq 1..) after ``home`` (lat, lon, alt).
+
+        True when the vehicle acknowledged it; False when every item was sent but the final MISSION_ACK
+        never came (it may have been lost after the vehicle stored the mission: read it back to know).
+        """
         ep = self.s.ep
         mav = ep.conn.mav
         wire = [WireItem(16, 0, (0.0, 0.0, 0.0, 0.0, home[0], home[1], home[2]))]
@@ -99,13 +104,15 @@ class MissionClient:
             if msg is None:
                 tries += 1
                 if tries > self.retries:
+                    if what == f"MISSION_ITEM_INT {len(wire) - 1}":
+                        return False
                     raise LinkError(f"mission upload: no answer to {what} after {self.retries} retries "
                                     f"of {self.timeout_s:g} s")
                 self._send(last)
                 continue
             if msg.get_type() == "MISSION_ACK":
                 if msg.type == mavlink.MAV_MISSION_ACCEPTED and what == f"MISSION_ITEM_INT {len(wire) - 1}":
-                    return
+                    return True
                 if msg.type == mavlink.MAV_MISSION_ACCEPTED:
                     continue  # a stale acceptance of an earlier transfer
                 raise LinkError(f"mission upload refused by the autopilot after {what}: "
