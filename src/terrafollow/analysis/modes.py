@@ -24,20 +24,20 @@ import numpy as np
 
 from terrafollow.analysis.metrics import flight_metrics
 from terrafollow.control import ControllerParams
-from terrafollow.mission import load_mission
 from terrafollow.planning import PlanError, PlanParams, plan_mission, write_planned
-from terrafollow.sim.auto import simulate_auto
-from terrafollow.sim.simulator import SimulationResult, simulate
 from terrafollow.vehicle import VehicleParams
 from terrafollow.vehicle.wpnav import WPNavParams
 
+# CONTROLLERS is read to build `terrafollow experiment --help`: the mission readers (pymavlink) and
+# the simulators are imported where an experiment runs.
 if TYPE_CHECKING:
     from terrafollow.mission import Mission
+    from terrafollow.sim.simulator import SimulationResult
     from terrafollow.terrain import Terrain
 
 J_PER_WH = 3600.0
 
-FlyFunction = Callable[["Terrain", "Mission", float, float, VehicleParams, int], SimulationResult]
+FlyFunction = Callable[["Terrain", "Mission", float, float, VehicleParams, int], "SimulationResult"]
 """``fly(terrain, mission, agl_m, speed_mps, vehicle, seed) -> SimulationResult``."""
 
 
@@ -50,6 +50,8 @@ class RealTimeController:
 
 
 def _paper(terrain, mission, agl_m, speed_mps, vehicle, seed) -> SimulationResult:
+    from terrafollow.sim.simulator import simulate
+
     params = ControllerParams(target_agl_m=agl_m, max_v_hor_mps=speed_mps)
     return simulate(terrain, mission, params, vehicle, seed=seed)
 
@@ -94,6 +96,9 @@ def modes_experiment(terrain: Terrain, mission: Mission, agl_m: float, speed_mps
     speed are the experiment's. ``workdir``: where the planned missions are written (``plan-<tol>m.plan``,
     read back before flying, as ``simulate --auto`` would); None keeps them in memory only.
     """
+    from terrafollow.mission import load_mission
+    from terrafollow.sim.auto import simulate_auto
+
     vehicle = vehicle or VehicleParams()
     rows = [_row(mission, c.name, c.fly(terrain, mission, agl_m, speed_mps, vehicle, seed), agl_m, None, None)
             for c in controllers]

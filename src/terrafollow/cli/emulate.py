@@ -84,10 +84,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--loss", type=float, default=0.0, metavar="FRACTION", help="drop this share of messages both ways")
     g.add_argument("--delay", type=float, default=0.0, metavar="S", help="delay every outgoing message")
     g.add_argument("--link-drop", metavar="AT[,FOR]", help="drop all traffic from AT for FOR seconds (default: for good)")
+    g.add_argument("--link-drop-every", type=float, metavar="S", help="repeat the --link-drop window every S seconds")
     g.add_argument("--freeze", metavar="AT[,FOR]", help="repeat the same GLOBAL_POSITION_INT from AT for FOR seconds")
     g.add_argument("--pilot-mode", metavar="AT[,MODE]", help="pilot switches to MODE at AT (default LOITER)")
     g.add_argument("--gnss-jump", metavar="AT[,M]", help="reported position jumps M metres east at AT (default 60)")
     g.add_argument("--low-battery", type=float, metavar="AT", help="battery reads 10 %% and warns at AT")
+    g.add_argument("--stuck", type=float, metavar="AT", help="the vehicle ignores setpoints and hovers in place from AT")
+    g.add_argument("--ground-contact", type=float, metavar="AT",
+                   help="the vehicle hits the ground at AT and stays pinned there ('SIM Hit ground' STATUSTEXT)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after this many wall seconds")
     p.set_defaults(func=run)
 
@@ -105,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     faults: dict[str, object] = {"loss_fraction": args.loss, "delay_s": args.delay}
     if args.link_drop:
         faults["link_drop_at_s"], faults["link_drop_for_s"] = _pair(args.link_drop, "--link-drop", math.inf)
+    if args.link_drop_every is not None:
+        faults["link_drop_every_s"] = args.link_drop_every
     if args.freeze:
         faults["freeze_at_s"], faults["freeze_for_s"] = _pair(args.freeze, "--freeze", math.inf)
     if args.pilot_mode:
@@ -116,6 +122,10 @@ def run(args: argparse.Namespace) -> int:
         faults["gnss_jump_at_s"], faults["gnss_jump_m"] = _pair(args.gnss_jump, "--gnss-jump", 60.0)
     if args.low_battery is not None:
         faults["low_battery_at_s"] = args.low_battery
+    if args.stuck is not None:
+        faults["stuck_at_s"] = args.stuck
+    if args.ground_contact is not None:
+        faults["ground_at_s"] = args.ground_contact
     terrain = None
     if args.dem:
         from terrafollow.cli.common import open_from_args

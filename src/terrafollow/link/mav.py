@@ -11,6 +11,7 @@ import hashlib
 import os
 import re
 import struct
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -62,19 +63,61 @@ def signing_key(text: str) -> bytes:
     return hashlib.sha256(text.encode("utf-8")).digest()
 
 
-class TLog:
-    """A MAVProxy-style telemetry log: each message as an 8-byte big-endian µs timestamp + raw frame,
-    both directions, so ``mavutil.mavlink_connection(path)`` (MAVExplorer, mavlogdump) reads it."""
+SYNC_INTERVAL_S = 1.0
+"""Flight logs are fsync'ed this often (wall s) while written: a power cut loses at most this much."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self._fh = open(path, "wb")
 
-    def write(self, msgbuf: bytes) -> None:
-        self._fh.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + bytes(msgbuf))
-        self._fh.flush()
+class DurableWriter:
+    """A log file written one whole record at a time, flushed to the kernel at once (``kill -9`` of
+    ``fly`` loses nothing already written: each record reaches the kernel in one ``write``), and
+    fsync'ed every ``SYNC_INTERVAL_S`` by a background thread and at close (a power cut or kernel
+    crash loses at most that much). fsync stays off the control loop: on a busy disk or an SD card
+    it can block for hundreds of milliseconds."""
+
+    def __init__(self, fh) -> None:
+        self.fh = fh
+        self._dirty = threading.Event()
+        self._closing = threading.Event()
+        self._syncer = threading.Thread(target=self._sync_loop, name="terrafollow-log-sync", daemon=True)
+        self._syncer.start()
+
+    def record(self, data) -> None:
+        """Write one whole record and push it to the kernel."""
+        self.fh.write(data)
+        self.fh.flush()
+        self._dirty.set()
+
+    def _sync_loop(self) -> None:
+        while not self._closing.wait(SYNC_INTERVAL_S):
+            if self._dirty.is_set():
+                self._dirty.clear()
+                try:
+                    os.fsync(self.fh.fileno())
+                except (OSError, ValueError):  # the disk went away: the writes themselves will say so
+                    return
 
     def close(self) -> None:
-        self._fh.close()
+        self._closing.set()
+        self._syncer.join()
+        if not self.fh.closed:
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
+            self.fh.close()
+
+
+class TLog:
+    """A MAVProxy-style telemetry log: each message as an 8-byte big-endian µs timestamp + raw frame,
+    both directions, so ``mavutil.mavlink_connection(path)`` (MAVExplorer, mavlogdump) reads it.
+    Each record is one ``write`` (timestamp and frame together), so a killed ``fly`` never leaves half."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self._out = DurableWriter(open(path, "wb"))
+
+    def write(self, msgbuf: bytes) -> None:
+        self._out.record(struct.pack(">Q", int(time.time() * 1e6) & ~3) + bytes(msgbuf))
+
+    def close(self) -> None:
+        self._out.close()
 
 
 @dataclass

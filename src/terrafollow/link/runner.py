@@ -13,8 +13,8 @@ from terrafollow.link.terrain_service import attach_to_session
 def run_flight(flight, body: Callable[[], str], label: str) -> tuple[int, str]:
     """(exit code, reason) of ``body()`` (which returns the completion reason) run on ``flight``.
 
-    ``flight`` has ``session``, ``config``, ``terrain``, ``out``, ``recorder`` and
-    ``terrain_service`` (set here when ``config.serve_terrain``).
+    ``flight`` has ``session``, ``config``, ``terrain``, ``out``, ``recorder``, ``terrain_service``
+    (set here when ``config.serve_terrain``) and optionally ``status`` (a live display, closed at the end).
     """
     code, reason = EXIT_COMPLETE, "mission complete"
     try:
@@ -28,6 +28,9 @@ def run_flight(flight, body: Callable[[], str], label: str) -> tuple[int, str]:
     except LinkError as exc:
         code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
     finally:
+        status = getattr(flight, "status", None)
+        if status is not None:
+            status.close()
         flight.recorder.close()
         if flight.session.ep is not None:
             flight.session.ep.close()

@@ -163,7 +163,7 @@ class Session:
                 return False
             time.sleep(poll_s / max(self.config.speedup, 1.0))
 
-    def command(self, command: int, *params: float, timeout_s: float = 3.0, retries: int = 3) -> int | None:
+    def command(self, command: int, *params: float, timeout_s: float = 3.0, retries: int = 5) -> int | None:
         """COMMAND_LONG with retries until a COMMAND_ACK; the MAV_RESULT, or None without an ACK."""
         for _ in range(retries):
             self.tel.acks.pop(command, None)
@@ -198,6 +198,9 @@ class Session:
                     kind = "ArduPilot" if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else f"autopilot {msg.autopilot}"
                     self.out(f"heartbeat from system {self.ep.target_system} ({kind}, MAV_TYPE {msg.type}), "
                              f"mode {mode_name(self.tel.mode)}, {'armed' if self.tel.armed else 'disarmed'}")
+                    if cfg.signing_key is None and self.ep.conn.mav.signing.sig_count > 0:
+                        raise LinkError("the autopilot signs its MAVLink messages (MAVLink 2 signing) and ignores "
+                                        "unsigned commands: give its key with --signing-key")
                     if msg.autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
                         raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"autopilot type {msg.autopilot} is not ArduPilot: "
                                                                  "mode numbers and GUIDED behaviour would differ")
@@ -287,9 +290,10 @@ class Session:
             raise LinkError(f"autopilot refused mode {mode_name(mode)} ({result_name(result)})")
 
     def request_home(self) -> tuple[float, float, float]:
-        """HOME_POSITION as (lat deg, lon deg, alt m AMSL), asked for up to 5 times."""
+        """HOME_POSITION as (lat deg, lon deg, alt m AMSL), asked for up to 10 times (at 25 % loss each
+        way an exchange of three messages fails 58 % of the time: 5 tries failed 6.5 % of flights)."""
         self.tel.home = None
-        for _ in range(5):  # the request, its ACK or the answer may be lost
+        for _ in range(10):  # the request, its ACK or the answer may be lost
             result = self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
                                   timeout_s=1.0, retries=1)
             if self.wait(lambda: self.tel.home is not None, 1.0 if result is not None else 0.0):

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 from terrafollow.analysis.profile import RouteSamples, datum_name, sample_route
 from terrafollow.errors import TerrafollowError
 from terrafollow.mission import EndAction, Mission
-from terrafollow.planning.params import DEFAULT_MAX_ITEMS, DEFAULT_SPEED_MPS, PlanError, PlanParams
+from terrafollow.planning.params import DEFAULT_SPEED_MPS, PlanError, PlanParams
 from terrafollow.safety.preflight import conservative_ground
 from terrafollow.vehicle.params import VehicleParams
 
