@@ -63,7 +63,7 @@ HEAVY = ("rasterio", "matplotlib", "pyproj", "scipy", "pymavlink", "dask", "dist
 # after which it can be made lazy like terrafollow.terrain's and these marks removed (strict: they fail
 # as soon as the command gets light).
 _LINK_EAGER = pytest.mark.xfail(strict=True, reason="terrafollow.link/__init__ imports pymavlink eagerly")
-_LINK_COMMANDS = ("emulate", "fly", "serve-terrain")
+_LINK_COMMANDS = ("emulate", "fly")
 
 
 def _modules_after(code: str) -> dict[str, bool]:
