@@ -92,7 +92,7 @@ def test_command_table_matches_the_command_modules():
 
     import terrafollow.cli
 
-    modules = {m.name.replace("_", "-") for m in pkgutil.iter_modules(terrafollow.cli.__path__)
+    modules = {m.name for m in pkgutil.iter_modules(terrafollow.cli.__path__)
                if not m.name.startswith("_") and m.name not in ("main", "common")}
     assert {c.replace("-", "_") for c in COMMANDS} == modules, "add the new command module to COMMANDS in cli/main.py"
     parser = build_parser()
