@@ -6,8 +6,9 @@ writes QGroundControl ``.plan``, ``QGC WPL 110``, KML or CSV by extension.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from terrafollow._lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from terrafollow.planning.params import DEFAULT_MAX_ITEMS, PlanError, PlanParams
@@ -20,15 +21,4 @@ _MODULE_OF = {"DEFAULT_MAX_ITEMS": "params", "PlanError": "params", "PlanParams"
               "LegCheck": "planner", "PlannedMission": "planner", "check_legs": "planner",
               "dem_uncertainty_m": "planner", "plan_mission": "planner", "write_planned": "writers"}
 __all__ = sorted(_MODULE_OF)
-
-
-def __getattr__(name: str) -> Any:
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _MODULE_OF)
