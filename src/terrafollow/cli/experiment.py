@@ -56,8 +56,6 @@ def register(sub: argparse._SubParsersAction) -> None:
             q.add_argument("--distances", type=_distances, default=_distances("0:20:2"), metavar="SPEC",
                            help="look-ahead distances, m: START:STOP:STEP or a comma list (0:20:2)")
         q.set_defaults(func=run)
-    from terrafollow.analysis.modes import CONTROLLERS
-
     q = kinds.add_parser("modes", help="real-time following vs pre-planned AUTO missions at several tolerances")
     add_flight_arguments(q)
     q.set_defaults(speed=10.0)
@@ -65,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--tolerances", type=_distances, default=_distances("2,5,10"), metavar="SPEC",
                    help="plan tolerances, m: a comma list or START:STOP:STEP (2,5,10)")
     q.add_argument("--controllers", default="paper", metavar="NAMES",
-                   help=f"real-time controllers, comma-separated, of: {', '.join(CONTROLLERS)} (%(default)s)")
+                   help="real-time controllers, comma-separated: names in terrafollow.analysis.modes.CONTROLLERS "
+                        "(%(default)s)")
     q.set_defaults(func=run_modes)
 
     q = kinds.add_parser("bound", help="Pareto front of AGL error vs flight time under the vehicle's limits")

@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "profile": "ground profile along a mission's route (CSV + PNG)",
     "replay": "replay a real flight's setpoints on the vehicle model; --closed-loop re-flies it",
     "report": "offline HTML report of simulated or flown runs (map, profiles, metrics)",
+    "retarget": "give a running `fly --control-socket` a new route",
     "serve-terrain": "answer ArduPilot's TERRAIN_REQUESTs from the DEM (native terrain following)",
     "simulate": "fly a mission over a DEM in simulation (log, metrics, figures)",
     "tune": "step response, gain search, mission sweeps, auto-tuning, identification",

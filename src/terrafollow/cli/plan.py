@@ -17,8 +17,7 @@ from pathlib import Path
 from terrafollow.cli._options import add_mission_arguments, target_agl_m
 from terrafollow.cli.common import add_dem_arguments, open_dem
 from terrafollow.errors import ConfigurationError
-from terrafollow.planning import PlanParams, plan_mission, write_planned
-from terrafollow.planning.writers import WRITERS
+from terrafollow.planning.params import PLAN_SUFFIXES, PlanParams
 
 DEFAULT_TOLERANCE_M = 5.0
 
@@ -32,7 +31,7 @@ def add_plan_arguments(parser: argparse.ArgumentParser) -> None:
                         "(frame 0, the DEM's datum) (%(default)s)")
     g.add_argument("--max-items", type=int, default=d.max_items, metavar="N",
                    help="the autopilot's mission storage in items, home included; ArduCopter's depends on the board "
-                        "(~700 with 16 kB storage, 84 on APM 2.x, more with BRD_SD_MISSION) (%(default)s)")
+                        "(15 bytes an item: ~700 with 16 kB storage, fewer on APM 2.x, thousands with BRD_SD_MISSION) (%(default)s)")
     g.add_argument("--dem-accuracy", type=float, default=d.dem_accuracy_m, metavar="M",
                    help="the DEM product's stated vertical accuracy, 1-sigma m, added to its interpolation "
                         "uncertainty (%(default)s: not known)")
@@ -62,17 +61,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=None, metavar="MPS",
                    help="horizontal speed, m/s (default: the mission file's, else WPNAV_SPEED's 10)")
     add_plan_arguments(p)
+    p.add_argument("--predict", action="store_true",
+                   help="also fly the written plan in simulated AUTO (simulate --auto) and print what it predicts: "
+                        "AUTO blends corners, so the flown height leaves the straight legs near waypoints")
     p.add_argument("--out", type=Path, required=True, metavar="PLAN",
-                   help=f"output file; its extension picks the format ({', '.join(WRITERS)})")
+                   help=f"output file; its extension picks the format ({', '.join(PLAN_SUFFIXES)})")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from terrafollow.mission import load_mission
+    from terrafollow.planning import plan_mission, write_planned
 
-    if args.out.suffix.lower() not in WRITERS:
+    if args.out.suffix.lower() not in PLAN_SUFFIXES:
         raise ConfigurationError(f"--out {args.out}: unknown plan format {args.out.suffix or '(no extension)'!r}; "
-                                 f"use one of {', '.join(WRITERS)}")
+                                 f"use one of {', '.join(PLAN_SUFFIXES)}")
     mission = load_mission(args.mission)
     agl = target_agl_m(args, mission)
     with open_dem(args) as terrain:
@@ -90,4 +93,22 @@ def run(args: argparse.Namespace) -> int:
     for note in planned.notes:
         print(f"note: {note}")
     print(f"written: {path}")
+    if args.predict:
+        _predict(args, path, agl)
     return 0
+
+
+def _predict(args: argparse.Namespace, path: Path, agl: float) -> None:
+    """Fly the written plan with ``simulate --auto`` and print the flown figures."""
+    import numpy as np
+
+    from terrafollow.mission import load_mission
+    from terrafollow.sim.auto import simulate_auto
+
+    with open_dem(args) as terrain:
+        log = simulate_auto(terrain, load_mission(path), agl).log
+    on_route = log.waypoint_index >= 1
+    err = log.agl_m[on_route] - agl
+    print(f"predicted in AUTO (simulate --auto, default vehicle): AGL RMS error {np.sqrt(np.mean(err ** 2)):.2f} m, "
+          f"worst {np.max(np.abs(err)):.2f} m, minimum AGL {np.min(log.agl_m[on_route]):.1f} m, "
+          f"{log.t_s[on_route][-1] - log.t_s[on_route][0]:.0f} s from the first waypoint to the last")

@@ -22,8 +22,8 @@
    progress watchdog (:mod:`~terrafollow.link.watchdog`: no progress along the planned legs, landed
    state ON_GROUND before the plan's own landing, a crash / ground-contact STATUSTEXT): the same
    stop, exit 13; low battery: LAND and exit 13;
-6. complete when the last waypoint is reached (the vehicle then holds in AUTO), or, when the plan
-   ends with RTL or LAND, when the vehicle has landed and disarmed.
+6. complete when the last waypoint is reached (the vehicle then holds in AUTO, or lands with
+   ``config.land``), or, when the plan ends with RTL or LAND, when the vehicle has landed and disarmed.
 """
 
 from __future__ import annotations
@@ -41,12 +41,11 @@ from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import COPTER_MODES, GUIDED
 from terrafollow.link.mission_client import MissionClient, mismatches
 from terrafollow.link.outcome import (
-    EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, EXIT_PREFLIGHT_REFUSED,
-    EXIT_SAFETY_STOP, FlightStop, FlyResult,
+    EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult,
 )
 from terrafollow.link.recorder import FlightRecorder
+from terrafollow.link.runner import run_flight
 from terrafollow.link.session import Printer, Session, mode_name
-from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
@@ -102,27 +101,17 @@ class _AutoFlight:
                              if it.command in (MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND)), None)
 
     def run(self) -> FlyResult:
-        code, reason = EXIT_COMPLETE, "mission complete"
-        try:
-            self.session.connect()
-            if self.config.serve_terrain:
-                self.terrain_service = attach_to_session(self.session, self.terrain,
-                                                         self.config.terrain_budget_bytes_per_s, self.out)
-            self._prepare()
-            reason = self._monitor()
-        except FlightStop as stop:
-            code, reason = stop.code, stop.reason
-        except LinkError as exc:
-            code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
-        finally:
-            self.recorder.close()
-            if self.session.ep is not None:
-                self.session.ep.close()
-        if self.terrain_service is not None:
-            self.out(self.terrain_service.summary())
-        self.out(f"terrafollow fly --auto: exit {code}: {reason}")
+        code, reason = run_flight(self, self._fly, "terrafollow fly --auto")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, None,
                          self.config.log_path, self.config.tlog_path)
+
+    def _fly(self) -> str:
+        self._prepare()
+        reason = self._monitor()
+        if self.config.land and self.end_seq is None:
+            self.session.set_mode(COPTER_MODES["LAND"])
+            reason = "mission complete; landing (LAND, as --land asks)"
+        return reason
 
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:
@@ -143,10 +132,13 @@ class _AutoFlight:
                  f"are above it), autopilot home altitude {alt:.1f} m AMSL")
         self._preflight()
         self.out(f"uploading {len(self.items)} mission items (+ home)")
-        self.client.upload(self.items, (lat, lon, self.ground_home_m))
+        acked = self.client.upload(self.items, (lat, lon, self.ground_home_m))
+        if not acked:
+            self.out("no MISSION_ACK after the last item: reading the mission back to see whether it was stored")
         diff = mismatches(self.items, self.client.download())
         if diff:
-            raise LinkError("mission read back differs from the upload: " + "; ".join(diff[:3]))
+            raise LinkError(("mission upload not acknowledged and " if not acked else "")
+                            + "mission read back differs from the upload: " + "; ".join(diff[:3]))
         self.out(f"mission uploaded and verified ({len(self.items)} items)")
         self.recorder.open(cfg.log_path)
         self._enter_auto()

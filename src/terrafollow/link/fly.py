@@ -22,16 +22,15 @@ from typing import NoReturn
 import numpy as np
 
 from terrafollow.control import Observation, Route
-from terrafollow.errors import LinkError, TerrafollowError
+from terrafollow.errors import TerrafollowError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
 from terrafollow.link.config import FlyConfig
-from terrafollow.link.outcome import (
-    EXIT_AUTOPILOT_REFUSED, EXIT_COMPLETE, EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult,
-)
+from terrafollow.link.outcome import EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult
 from terrafollow.link.recorder import FlightRecorder
+from terrafollow.link.retarget import ControlSocket, GcsMissionWatcher, Retargeter, RouteRequest, from_current_position
+from terrafollow.link.runner import run_flight
 from terrafollow.link.session import Printer, Session
-from terrafollow.link.terrain_service import attach_to_session
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
@@ -39,6 +38,10 @@ from terrafollow.link.status import Status, StatusDisplay
 from terrafollow.link.watchdog import ProgressWatchdog, along_route_m, progress_bound_s
 from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
+
+
+def _refusal(verdict) -> str:
+    return "; ".join(f.message for f in verdict.errors) or "; ".join(str(f) for f in verdict.reasons)
 
 
 def fly(terrain, mission, config: FlyConfig, out: Printer = print,
@@ -79,34 +82,17 @@ class _Flight:
 
     # -------------------------------------------------------------- top level
     def run(self) -> FlyResult:
-        code, reason = EXIT_COMPLETE, "mission complete"
-        try:
-            self.session.connect()
-            if self.config.serve_terrain:
-                self.terrain_service = attach_to_session(self.session, self.terrain,
-                                                         self.config.terrain_budget_bytes_per_s, self.out)
-            self._prepare()
-            self._control_loop()
-            if self.config.land:
-                land(self.stream, "mission complete")
-                reason = "mission complete; landing (LAND)"
-            else:
-                reason = "mission complete; holding position (zero velocity)"
-        except FlightStop as stop:
-            code, reason = stop.code, stop.reason
-        except LinkError as exc:
-            code, reason = EXIT_AUTOPILOT_REFUSED, str(exc)
-        finally:
-            if self.status is not None:
-                self.status.close()
-            self.recorder.close()
-            if self.session.ep is not None:
-                self.session.ep.close()
-        if self.terrain_service is not None:
-            self.out(self.terrain_service.summary())
-        self.out(f"terrafollow fly: exit {code}: {reason}")
+        code, reason = run_flight(self, self._fly, "terrafollow fly")
         return FlyResult(code, reason, self.recorder.rows, self.stream.timing(), self.vehicle, self.speed_mps,
                          self.config.log_path, self.config.tlog_path)
+
+    def _fly(self) -> str:
+        self._prepare()
+        self._control_loop()
+        if self.config.land:
+            land(self.stream, "mission complete")
+            return "mission complete; landing (LAND)"
+        return "mission complete; holding position (zero velocity)"
 
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:
@@ -153,6 +139,20 @@ class _Flight:
                      f"(climb {self.limits.max_climb_mps:g}, descent {self.limits.max_descent_mps:g} m/s)")
 
     def _preflight(self) -> None:
+        verdict = self._verdict(self.mission)
+        for finding in verdict.reasons:
+            self.out(f"pre-flight: {finding.line()}")
+        if verdict.ok:
+            self.out("pre-flight check: ok")
+            return
+        reasons = _refusal(verdict)
+        if self.config.force:
+            self.out(f"pre-flight check REFUSED the mission, flying anyway (--force): {reasons}")
+            return
+        raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"pre-flight check refused the mission: {reasons}")
+
+    def _verdict(self, mission):
+        """The pre-flight check of ``mission`` with this flight's controller, limits and vehicle."""
         from terrafollow.safety.preflight import PreflightLimits
 
         c, lim = self.controller_params, self.limits
@@ -160,30 +160,49 @@ class _Flight:
         if c.name == "preview":  # the preview plans its own speed: its check reports the plan (safety.preview_check)
             from terrafollow.safety.preview_check import check_preview
 
-            verdict = check_preview(self.terrain, self.mission,
-                                    replace(c, max_v_ver_mps=min(v_ver, lim.max_climb_mps, lim.max_descent_mps)),
-                                    self.vehicle, ceiling_agl_m=lim.ceiling_agl_m, min_clearance_m=lim.min_clearance_m)
-            return self._verdict(verdict)
+            return check_preview(self.terrain, mission,
+                                 replace(c, max_v_ver_mps=min(v_ver, lim.max_climb_mps, lim.max_descent_mps)),
+                                 self.vehicle, ceiling_agl_m=lim.ceiling_agl_m, min_clearance_m=lim.min_clearance_m)
         limits = PreflightLimits(
             target_agl_m=float(np.max(np.asarray(c.target_agl_m, float))), speed_mps=float(self.speed_mps),
             look_ahead_m=float(np.min(np.asarray(c.look_ahead_m, float))), ceiling_agl_m=lim.ceiling_agl_m,
             max_climb_mps=min(v_ver, lim.max_climb_mps), max_descent_mps=min(v_ver, lim.max_descent_mps),
             kp=float(np.max(np.asarray(c.kp, float))), stop_fraction=c.stop_fraction, period_s=c.period_s,
             acceptance_radius_m=c.acceptance_radius_m, min_clearance_m=lim.min_clearance_m)
-        self._verdict(self.preflight(self.terrain, self.mission, limits, self.vehicle))
+        return self.preflight(self.terrain, mission, limits, self.vehicle)
 
-    def _verdict(self, verdict) -> None:
-        """Print the pre-flight findings; refuse (exit code) on errors unless --force."""
-        for finding in verdict.reasons:
-            self.out(f"pre-flight: {finding.line()}")
-        if verdict.ok:
-            self.out("pre-flight check: ok")
-            return
-        reasons = "; ".join(f.message for f in verdict.errors) or "; ".join(str(f) for f in verdict.reasons)
-        if self.config.force:
-            self.out(f"pre-flight check REFUSED the mission, flying anyway (--force): {reasons}")
-            return
-        raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"pre-flight check refused the mission: {reasons}")
+    def _retargeter(self) -> Retargeter | None:
+        cfg = self.config
+        if cfg.control_socket is None and not cfg.follow_gcs_missions:
+            return None
+        watcher = None
+        if cfg.follow_gcs_missions:
+            watcher = GcsMissionWatcher(self.session.now, self.out)
+            self.session.components.append(watcher)
+        control = ControlSocket(cfg.control_socket) if cfg.control_socket is not None else None
+        return Retargeter(watcher, control)
+
+    def _retarget(self, request: RouteRequest, ctrl, lat: float, lon: float):
+        """The controller for ``request``'s route from here if it passes the pre-flight check, else ``ctrl``."""
+        try:
+            remaining = from_current_position(request.mission, lat, lon)
+            verdict = self._verdict(remaining)
+        except TerrafollowError as exc:
+            verdict, why = None, str(exc)
+        if verdict is None or not verdict.ok:
+            why = _refusal(verdict) if verdict is not None else why
+            self.out(f"new route from {request.source} REFUSED, keeping the current one: {why}")
+            request.reply(f"refused: {why}")
+            return ctrl
+        self.out(f"new route from {request.source}: {len(request.mission.waypoints)} waypoints, "
+                 f"{remaining.length_m:.0f} m from here; pre-flight check ok, following it")
+        request.reply(f"accepted: {len(request.mission.waypoints)} waypoints, {remaining.length_m:.0f} m from here")
+        return self._controller(Route.from_mission(remaining, self.frame))
+
+    def _controller(self, route: Route):
+        """This flight's controller (paper or preview) on ``route``."""
+        return self.controller_params.build(route, self.terrain.local_ground(self.frame), 1, vehicle=self.vehicle,
+                                            cell_m=self.terrain.cell_size_m)
 
     def _home(self) -> None:
         lat, lon, alt = self.session.request_home()
@@ -216,13 +235,20 @@ class _Flight:
                 detail="stopped to climb/descend" if row.get("horizontal_stop") else str(row.get("limit", ""))))
 
     def _control_loop(self) -> None:
-        s, stream = self.session, self.stream
-        ctrl = self.controller_params.build(self.route, self.terrain.local_ground(self.frame), 1, vehicle=self.vehicle,
-                                            cell_m=self.terrain.cell_size_m)
+        ctrl = self._controller(self.route)
         sup = self.supervisor = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
         watchdog = ProgressWatchdog(self.route, self._progress_bound_s())
         sup.checks += [watchdog.ground_contact, watchdog.on_ground]
         sup.command_checks.append(watchdog.no_progress)
+        retarget = self._retargeter()
+        try:
+            self._follow(ctrl, sup, watchdog, retarget)
+        finally:
+            if retarget is not None:
+                retarget.close()
+
+    def _follow(self, ctrl, sup, watchdog, retarget) -> None:
+        s, stream = self.session, self.stream
         t0 = stream.start()
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
                  f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground; "
@@ -236,6 +262,13 @@ class _Flight:
             if stop is not None:
                 self._safety_stop(stop)
             tel = s.tel
+            for request in retarget.poll() if retarget is not None else ():
+                new = self._retarget(request, ctrl, tel.lat_deg, tel.lon_deg)
+                if new is not ctrl:
+                    ctrl = new
+                    self.route = ctrl.route
+                    # reversing onto the new route: stop from the commanded speed and regain it
+                    watchdog.restart(ctrl.route, grace_s=2.0 * self.speed_mps / self.vehicle.wpnav_accel_mps2)
             east, north = (float(v) for v in self.frame.to_local(tel.lat_deg, tel.lon_deg))
             sample = Sample(tel, t, east, north, self._altitude(), sup.ground_under(east, north), now - tel.position_t)
             row = self.recorder.row(tel, t, east, north, sample.alt_m, sample.ground_m, sample.age_s)

@@ -18,10 +18,10 @@ both narrowed at each sample by how far the ground between two samples can bulge
 
 Breakpoints are chosen greedily: from the last waypoint the leg is extended sample by sample while
 a slope exists that stays in the band (the intersection of the slopes allowed by every sample
-passed); it ends at the farthest such sample, at the altitude nearest the wanted AGL the slope
-interval allows. Source waypoints always end a leg (they are corners). Greedy farthest-reach with a
-free end altitude is not guaranteed minimal, but it never places a waypoint a longer leg could
-have skipped from the same start.
+passed); it ends at the farthest such sample, at the end altitude (within the slope interval) from
+which the next leg reaches farthest, with one step of look-ahead. Source waypoints always end a leg
+(they are corners). This is not guaranteed minimal, but it never places a waypoint a longer leg
+could have skipped from the same start.
 
 Climb and descent: ArduCopter flies a leg at the horizontal speed unless its vertical component
 would exceed WPNAV_SPEED_UP / WPNAV_SPEED_DN (AC_WPNav / SCurve ``kinematic_limit``). Legs are first
@@ -37,21 +37,17 @@ items than the autopilot stores (``max_items``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.errors import ConfigurationError, TerrafollowError
-from terrafollow.safety.preflight import PAPER_ERROR_BOUND_M, conservative_ground
+from terrafollow.analysis.profile import RouteSamples, datum_name, sample_route
+from terrafollow.errors import TerrafollowError
+from terrafollow.mission import EndAction, Mission
+from terrafollow.planning.params import DEFAULT_SPEED_MPS, PlanError, PlanParams
+from terrafollow.safety.preflight import conservative_ground
 from terrafollow.vehicle.params import VehicleParams
-
-# PlanParams is read to build `terrafollow plan --help`: the profile (matplotlib, PROJ) and mission
-# (pymavlink) modules are imported where a plan is made.
-if TYPE_CHECKING:
-    from terrafollow.analysis.profile import RouteSamples
-    from terrafollow.mission import Mission
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
@@ -61,65 +57,6 @@ MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_FRAME_MISSION = 2
-
-DEFAULT_MAX_ITEMS = 500
-"""Conservative default of the autopilot's mission storage, items including home.
-
-ArduPilot stores 15 bytes per item in the board's parameter storage: the count depends on the
-board (about 700 on 16 kB-storage boards such as the Pixhawk 1, 84 on 4 kB APM boards, thousands
-with BRD_SD_MISSION on an SD card). ArduCopter answers a larger upload with MAV_MISSION_NO_SPACE."""
-
-DEFAULT_SPEED_MPS = 10.0
-"""ArduCopter's WPNAV_SPEED default, 1000 cm/s: the mission speed when neither the user nor the file gives one."""
-
-
-class PlanError(TerrafollowError):
-    """The mission cannot be planned as asked; the message names the point or the limit."""
-
-
-@dataclass(frozen=True)
-class PlanParams:
-    """What the planned mission must satisfy (SI units).
-
-    ``agl_m``: wanted height above the DEM ground; ``tolerance_m``: allowed deviation either way;
-    ``frame``: "relative" (MAV_FRAME_GLOBAL_RELATIVE_ALT, heights above home = the DEM height at
-    the take-off point, as QGroundControl plans) or "amsl" (MAV_FRAME_GLOBAL, heights in the DEM's
-    vertical datum); ``speed_mps``: horizontal speed (None: the mission file's, else WPNAV_SPEED's
-    default 10 m/s); ``step_m``: ground sampling (None: min(2 m, half the DEM cell));
-    ``min_clearance_m`` and ``gnss_error_m``: as ``check``; ``dem_accuracy_m``: the DEM product's
-    stated vertical accuracy (1-sigma, e.g. from its metadata), 0 when not known; ``max_items``:
-    the autopilot's mission storage (see :data:`DEFAULT_MAX_ITEMS`).
-    """
-
-    agl_m: float = 40.0
-    tolerance_m: float = 5.0
-    frame: str = "relative"
-    speed_mps: float | None = None
-    step_m: float | None = None
-    min_clearance_m: float = PAPER_ERROR_BOUND_M
-    gnss_error_m: float = 3.0
-    dem_accuracy_m: float = 0.0
-    max_items: int = DEFAULT_MAX_ITEMS
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "frame" or value is None:
-                continue
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ConfigurationError(f"plan {f.name} must be a finite number, got {value!r}")
-        for name in ("agl_m", "tolerance_m", "speed_mps", "step_m"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ConfigurationError(f"plan {name} must be > 0, got {value!r}")
-        for name in ("min_clearance_m", "gnss_error_m", "dem_accuracy_m"):
-            if getattr(self, name) < 0:
-                raise ConfigurationError(f"plan {name} must be >= 0, got {getattr(self, name)!r}")
-        if self.frame not in ("relative", "amsl"):
-            raise ConfigurationError(f"plan frame must be 'relative' or 'amsl', got {self.frame!r}")
-        if int(self.max_items) != self.max_items or self.max_items < 3:
-            raise ConfigurationError(f"plan max_items must be an integer >= 3, got {self.max_items!r}")
-
 
 @dataclass(frozen=True)
 class Item:
@@ -247,8 +184,6 @@ def dem_uncertainty_m(terrain, mission: Mission, accuracy_m: float = 0.0) -> flo
     h^2 |g''| / 8 with h the cell size). Its RMS along the route, combined (root sum of squares)
     with the product's stated vertical accuracy ``accuracy_m`` (not in the file, hence an input).
     """
-    from terrafollow.analysis.profile import sample_route
-
     cell = cell_size_m(terrain)
     s = sample_route(mission.lat_deg, mission.lon_deg, cell)
     g = _ground(terrain, s, mission.path)
@@ -276,18 +211,17 @@ def _breakpoints(d: NDArray[np.float64], lower: NDArray[np.float64], upper: NDAr
                  descent_grade: NDArray[np.float64]) -> tuple[list[int], list[float], list[bool]]:
     """Greedy farthest-reach piecewise-linear fit in [lower, upper] (arrays (K,) over samples at distances d).
 
-    Returns sample indices of the breakpoints, their altitudes and, per leg, whether it is steeper
-    than the grade limits (``climb_grade``/``descent_grade`` per sample, of the leg the sample is on).
+    From each breakpoint the leg goes to the farthest sample some slope reaches while staying in the
+    band; of the end altitudes that slope range allows (5 spread over it, and the one nearest the
+    wanted height), the one from which the next leg reaches farthest is taken (ties: nearest the
+    wanted height). Returns sample indices of the breakpoints, their altitudes and, per leg, whether
+    it is steeper than the grade limits (``climb_grade``/``descent_grade``, per sample).
     """
     is_corner = np.zeros(d.size, bool)
     is_corner[corners] = True
-    ks = [0]
-    zs = [float(np.clip(wanted[0], lower[0], upper[0]))]
-    steep: list[bool] = []
-    k0 = 0
-    while k0 < d.size - 1:
-        z0 = zs[-1]
-        end, z_end, limited = None, None, True
+    last = d.size - 1
+
+    def reach(k0: int, z0: float) -> tuple[int, float, float, bool] | None:
         for use_limits in (True, False):
             lo, hi = (-descent_grade[k0 + 1], climb_grade[k0 + 1]) if use_limits else (-np.inf, np.inf)
             best = None
@@ -299,22 +233,38 @@ def _breakpoints(d: NDArray[np.float64], lower: NDArray[np.float64], upper: NDAr
                 hi = min(hi, (upper[j] - z0) / dd)
                 if lo > hi:
                     break
-                best = (j, lo, hi)
+                best = (j, lo, hi, use_limits)
                 if is_corner[j]:
                     break
             if best is not None:
-                j, lo, hi = best
-                dd = d[j] - d[k0]
-                slope = float(np.clip((wanted[j] - z0) / dd, lo, hi))
-                end, z_end, limited = j, z0 + slope * dd, use_limits
-                break
-        if end is None:
+                return best
+        return None
+
+    ks = [0]
+    zs = [float(np.clip(wanted[0], lower[0], upper[0]))]
+    steep: list[bool] = []
+    k0 = 0
+    while k0 < last:
+        z0 = zs[-1]
+        found = reach(k0, z0)
+        if found is None:
             raise PlanError(f"no straight leg from {d[k0]:.0f} m along the route stays in the band to the next "
                             f"sample {d[k0 + 1] - d[k0]:.2f} m on")
-        ks.append(end)
+        j, lo, hi, limited = found
+        dd = d[j] - d[k0]
+        centred = float(np.clip((wanted[j] - z0) / dd, lo, hi))
+        slopes = [centred] if j == last or not np.isfinite(hi - lo) else [centred, *np.linspace(lo, hi, 5)]
+        best_key, z_end = None, z0 + centred * dd
+        for slope in slopes:
+            z = z0 + slope * dd
+            nxt = reach(j, z) if j < last else None
+            key = (nxt[0] if nxt is not None else (last if j == last else -1), -abs(z - wanted[j]))
+            if best_key is None or key > best_key:
+                best_key, z_end = key, z
+        ks.append(j)
         zs.append(float(z_end))
         steep.append(not limited)
-        k0 = end
+        k0 = j
     return ks, zs, steep
 
 
@@ -323,8 +273,6 @@ def check_legs(terrain, lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float6
     """Sample the straight 3-D legs through the waypoints (altitudes ``alt_m`` in the DEM datum) every
     ``step_m``: worst |AGL - ``agl_m``| against the bilinear ground, and the smallest height above the
     conservative ground (``check``'s, within ``gnss_error_m``). PlanError if a leg leaves the DEM."""
-    from terrafollow.analysis.profile import sample_route
-
     s = sample_route(lat_deg, lon_deg, step_m)
     g = _ground(terrain, s, "plan")
     z = np.interp(s.distance_m, s.waypoint_distance_m, np.asarray(alt_m, float))
@@ -339,9 +287,6 @@ def check_legs(terrain, lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float6
 def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
                  vehicle: VehicleParams | None = None) -> PlannedMission:
     """Plan ``mission`` over ``terrain`` (a ``Terrain``); see the module docstring. Raises PlanError."""
-    from terrafollow.analysis.profile import datum_name, sample_route
-    from terrafollow.mission import EndAction
-
     vehicle = vehicle or VehicleParams()
     p = params
     if len(mission.waypoints) < 2 or mission.length_m <= 0.0:
