@@ -7,6 +7,8 @@ check is the real ``check_mission``. Both sides run ``SPEEDUP`` times faster tha
 
 from __future__ import annotations
 
+import json
+
 import socket
 from pathlib import Path
 
@@ -203,6 +205,15 @@ def test_takeoff_waits_for_prearm_then_lands_via_the_cli(tmp_path, terrain, shor
     # set before GUIDED was entered, so the flight flew with it
     assert events(emu, "param WPNAV_ACCEL_Z = 150")[0] < events(emu, "mode GUIDED")[0]
     assert emu.active_vehicle_params.wpnav_accel_z_mps2 == 1.5
+    # the flight leaves its settings and its report beside the log, and replays from them
+    assert json.loads((tmp_path / "f.json").read_text())["target_agl_m"] == 20.0
+    assert "plotly" in (tmp_path / "f.html").read_text()[:3_000_000]
+    capsys.readouterr()
+    assert main(["replay", str(tmp_path / "f.csv"), "--window", "2", "--closed-loop", "--vehicle", "arducopter-sitl",
+                 "--accel-z", "1.5"]) == 0
+    table = {line[:26].strip(): line[26:].split() for line in capsys.readouterr().out.splitlines()}
+    recorded, simulated = (float(x) for x in table["flight time"][:2])
+    assert simulated == pytest.approx(recorded, rel=0.1)     # the emulator flies the same vehicle model
 
 
 def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_position(tmp_path):

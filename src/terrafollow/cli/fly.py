@@ -171,7 +171,8 @@ def _write_settings(path: Path, args: argparse.Namespace, mission, agl_m: float,
 
     settings = {"mission": str(Path(args.plan if args.auto else args.mission).resolve()),
                 "dem": [d if d == "builtin" else str(Path(d).resolve()) for d in map(str, args.dem)],
-                "dem_crs": args.dem_crs, "target_agl_m": agl_m, "mode": "auto" if args.auto else "guided",
+                "dem_crs": args.dem_crs, "vertical_datum": args.vertical_datum, "target_agl_m": agl_m,
+                "mode": "auto" if args.auto else "guided",
                 "controller": params.name,
                 "best": {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
                          for k, v in asdict(params).items()}}

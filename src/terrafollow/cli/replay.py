@@ -96,6 +96,7 @@ def _flight_settings(args: argparse.Namespace, csv_log: Path) -> None:
         settings = json.loads(path.read_text())
         args.mission, args.dem, args.agl = settings["mission"], args.dem or settings["dem"], settings["target_agl_m"]
         args.dem_crs = args.dem_crs or settings.get("dem_crs")
+        args.vertical_datum = args.vertical_datum or settings.get("vertical_datum")
         best = settings["best"]
         args.controller, args.controller_params = settings["controller"], path
         args.speed, args.max_v_ver = best["max_v_hor_mps"], best["max_v_ver_mps"]
