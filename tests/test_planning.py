@@ -216,3 +216,10 @@ def test_cli_prints_the_figures(tmp_path, capsys):
     assert "planned:" in text and "worst AGL deviation" in text and "minimum clearance" in text
     assert "predicted in AUTO" in text
     assert out.read_text().startswith("QGC WPL 110")
+    # and the report of the plan flown in simulated AUTO beside it, unless --no-report
+    report = tmp_path / "c.waypoints.html"
+    assert "plotly" in report.read_text()[:3_000_000] and "flown in AUTO" in report.read_text()
+    report.unlink()
+    assert main(["plan", "--dem", str(dem), "--mission", str(mission), "--agl", "40", "--tolerance", "5",
+                 "--out", str(out), "--no-report"]) == 0
+    assert not report.exists()

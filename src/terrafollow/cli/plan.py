@@ -61,6 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=None, metavar="MPS",
                    help="horizontal speed, m/s (default: the mission file's, else WPNAV_SPEED's 10)")
     add_plan_arguments(p)
+    p.add_argument("--no-report", action="store_true",
+                   help="skip PLAN.html, the report of the plan flown in simulated AUTO (map, heights, metrics)")
     p.add_argument("--predict", action="store_true",
                    help="also fly the written plan in simulated AUTO (simulate --auto) and print what it predicts: "
                         "AUTO blends corners, so the flown height leaves the straight legs near waypoints")
@@ -93,22 +95,35 @@ def run(args: argparse.Namespace) -> int:
     for note in planned.notes:
         print(f"note: {note}")
     print(f"written: {path}")
-    if args.predict:
-        _predict(args, path, agl)
+    if args.predict or not args.no_report:
+        _predict(args, path, agl, print_figures=args.predict, report=not args.no_report)
     return 0
 
 
-def _predict(args: argparse.Namespace, path: Path, agl: float) -> None:
-    """Fly the written plan with ``simulate --auto`` and print the flown figures."""
+def _predict(args: argparse.Namespace, path: Path, agl: float, *, print_figures: bool, report: bool) -> None:
+    """Fly the written plan with ``simulate --auto``: print the flown figures and/or write its report."""
     import numpy as np
 
     from terrafollow.mission import load_mission
     from terrafollow.sim.auto import simulate_auto
 
+    planned = load_mission(path)
     with open_dem(args) as terrain:
-        log = simulate_auto(terrain, load_mission(path), agl).log
-    on_route = log.waypoint_index >= 1
-    err = log.agl_m[on_route] - agl
-    print(f"predicted in AUTO (simulate --auto, default vehicle): AGL RMS error {np.sqrt(np.mean(err ** 2)):.2f} m, "
-          f"worst {np.max(np.abs(err)):.2f} m, minimum AGL {np.min(log.agl_m[on_route]):.1f} m, "
-          f"{log.t_s[on_route][-1] - log.t_s[on_route][0]:.0f} s from the first waypoint to the last")
+        result = simulate_auto(terrain, planned, agl)
+        if report:
+            from terrafollow.report import simulated_run, write_report
+
+            from terrafollow.vehicle import VehicleParams
+
+            run = simulated_run(f"{path.name} flown in AUTO (simulated)", result, terrain, planned, None,
+                                VehicleParams(), target_agl_m=agl, crs=args.dem_crs,
+                                vertical_datum=args.vertical_datum)
+            print(f"report: {write_report([run], path.with_suffix(path.suffix + '.html'), terrain=terrain)}")
+    if print_figures:
+        log = result.log
+        on_route = log.waypoint_index >= 1
+        err = log.agl_m[on_route] - agl
+        print(f"predicted in AUTO (simulate --auto, default vehicle): AGL RMS error {np.sqrt(np.mean(err ** 2)):.2f} m, "
+              f"worst {np.max(np.abs(err)):.2f} m, minimum AGL {np.min(log.agl_m[on_route]):.1f} m, "
+              f"{log.t_s[on_route][-1] - log.t_s[on_route][0]:.0f} s from the first waypoint to the last")
+
