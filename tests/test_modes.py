@@ -49,3 +49,16 @@ def test_controllers_are_a_parameter_and_refusals_are_rows():
     assert rows[0].mode == "other" and rows[0].completed
     assert rows[1].note.startswith("refused:") and "uncertainty" in rows[1].note and np.isnan(rows[1].min_agl_m)
     assert not rows[1].completed
+
+
+def test_preview_controller_is_a_mode():
+    """The preview controller flies the real-time column too, and holds the height better than the paper's."""
+    from terrafollow.analysis.modes import CONTROLLERS
+
+    with Terrain.open(shared_file("dem", "N39W001.hgt")) as terrain:
+        mission = load_mission(shared_file("missions", "calicanto_rural.kml"))
+        rows = modes_experiment(terrain, mission, 40.0, 9.0, controllers=[CONTROLLERS["paper"], CONTROLLERS["preview"]],
+                                tolerances_m=[])
+    paper, preview = rows
+    assert preview.mode.startswith("preview") and preview.completed
+    assert preview.agl_error_rms_m < paper.agl_error_rms_m

@@ -58,6 +58,7 @@ def _paper(terrain, mission, agl_m, speed_mps, vehicle, seed) -> SimulationResul
 
 def _preview(terrain, mission, agl_m, speed_mps, vehicle, seed) -> SimulationResult:
     from terrafollow.control.preview import PreviewParams
+    from terrafollow.sim.simulator import simulate
 
     params = PreviewParams(target_agl_m=agl_m, max_v_hor_mps=speed_mps)
     return simulate(terrain, mission, params, vehicle, seed=seed)
