@@ -37,11 +37,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.errors import ConfigurationError
+from terrafollow.vehicle import kernels
 from terrafollow.vehicle.energy import drag_force_n, isa_density_kgpm3, power_components_w
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
 from terrafollow.vehicle.shaping import (
     MAX_DECEL_Z_MPS2,
     NUMPY_OPS,
+    OVERSPEED_GAIN_Z,
     SCALAR_OPS,
     overspeed_gain,
     shape_vel_accel,
@@ -74,17 +76,16 @@ class Sensed:
     alt_m: Array
 
 
-class Multicopter:
-    """N multicopters stepped together; arrays have a leading vehicle axis (N,).
+class ReferenceMulticopter:
+    """The NumPy implementation of :class:`Multicopter`, kept as the reference of its compiled kernel.
 
+    Same interface and results (to 1e-9, tests/test_vehicle_kernels.py); each state component
+    is an array (N,) stepped with NumPy, or a Python float when N = 1 (same code, see ``shaping``).
     ``position_m`` (N, 3): initial east/north/up, m (up in the DEM datum ~ AMSL). The vehicles
-    start hovering with no command; ``time_s`` starts at 0. Internally each state component is
-    an array (N,) stepped with NumPy, or a Python float when N = 1 (same code, see ``shaping``).
+    start hovering with no command; ``time_s`` starts at 0.
     """
 
-    _STATE = ("px", "py", "pz", "vx", "vy", "vz", "ax", "ay", "az", "ux", "uy", "uz",
-              "pdx", "pdy", "pdz", "vdx", "vdy", "vdz", "adx", "ady", "adz", "limx", "limy",
-              "cx", "cy", "cz", "rho", "power", "energy", "alt_est", "jz")
+    _STATE = kernels.STATE
 
     def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
                  accel_mps2: ArrayLike | None = None) -> None:
@@ -350,6 +351,65 @@ class Multicopter:
                     process = self._noise.setdefault(key, _GaussMarkov(sigma, tc))
                     target += process.sample(streams, self._t)
         return Sensed(time_s=self._t, position_m=pos, alt_m=alt)
+
+
+class Multicopter(ReferenceMulticopter):
+    """N multicopters stepped together; arrays have a leading vehicle axis (N,).
+
+    ``position_m`` (N, 3): initial east/north/up, m (up in the DEM datum ~ AMSL). The vehicles
+    start hovering with no command; ``time_s`` starts at 0. Each ``advance`` is one call of the
+    compiled kernel :func:`terrafollow.vehicle.kernels.advance` over all vehicles and physics
+    steps; :class:`ReferenceMulticopter` is the same model in NumPy.
+    """
+
+    def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
+                 accel_mps2: ArrayLike | None = None) -> None:
+        super().__init__(params, position_m, velocity_mps, accel_mps2)
+        self._x = np.array([np.broadcast_to(self._s[k], (self._n,)) for k in self._STATE], dtype=float)
+        del self._s, self._hist
+        self._prm = _kernel_params(params, self._tan_max, self._accz)
+        self._hist_t = np.zeros(64)
+        self._hist_z = np.zeros((64, self._n))
+        self._hist_z[0] = self._x[kernels.PZ]
+        self._hist_lo, self._hist_n = 0, 1
+
+    def advance(self, duration_s: float) -> None:
+        """Integrate ``duration_s`` seconds (>= 0) in physics steps; a last partial step if needed."""
+        if not duration_s >= 0 or not math.isfinite(duration_s):
+            raise ConfigurationError(f"advance duration must be finite and >= 0 s, got {duration_s!r}")
+        x = self._x
+        x[kernels.RHO] = isa_density_kgpm3(x[kernels.PZ])
+        dt = self.params.physics_dt_s
+        pending = self._pending
+        due = np.array([item[0] for item in pending], dtype=float)
+        cmds = np.array([item[1] for item in pending], dtype=float).reshape(len(pending), self._n, 3)
+        self._reserve_history(int(duration_s / dt) + len(pending) + 2)
+        self._t, self._t_cmd, taken, self._hist_lo, self._hist_n = kernels.advance(
+            x, self._prm, self._t, self._t_cmd, float(duration_s), dt, due, cmds,
+            self._hist_t, self._hist_z, self._hist_lo, self._hist_n)
+        del pending[:taken]
+
+    def _reserve_history(self, steps: int) -> None:
+        """Room after the live altitude history for ``steps`` more entries (moved to the front, grown)."""
+        lo, n = self._hist_lo, self._hist_n
+        if lo + n + steps <= self._hist_t.shape[0]:
+            return
+        size = max(self._hist_t.shape[0], 2 * (n + steps))
+        hist_t, hist_z = np.zeros(size), np.zeros((size, self._n))
+        hist_t[:n], hist_z[:n] = self._hist_t[lo:lo + n], self._hist_z[lo:lo + n]
+        self._hist_t, self._hist_z, self._hist_lo = hist_t, hist_z, 0
+
+    def _vec(self, *names: str) -> Array:
+        rows = [kernels.STATE.index(k) for k in names]
+        return self._x[rows[0]].copy() if len(rows) == 1 else self._x[rows].T.copy()
+
+
+def _kernel_params(params: VehicleParams, tan_max: float, accz: tuple[float, float]) -> Array:
+    """The kernel's parameter array (``kernels.PARAMS`` order)."""
+    derived = {"tan_angle_max": tan_max, "accz_k": accz[0], "accz_i": accz[1],
+               "disc_area_m2": params.rotor_count * math.pi * params.rotor_radius_m ** 2,
+               "gravity_mps2": GRAVITY_MPS2, "max_decel_z_mps2": MAX_DECEL_Z_MPS2, "overspeed_gain_z": OVERSPEED_GAIN_Z}
+    return np.array([derived[k] if k in derived else getattr(params, k) for k in kernels.PARAMS], dtype=float)
 
 
 class _GaussMarkov:
