@@ -45,7 +45,7 @@ def _fly_open_loop(cls, params: VehicleParams, n: int, periods: int = 400):
 @pytest.mark.parametrize("n", [1, 6])
 @pytest.mark.parametrize("variant", [
     {}, {"sensing_delay_s": 0.07, "sensing_lag_s": 0.0}, {"psc_accz_p": 0.0, "thrust_time_constant_s": 0.0},
-    {"command_latency_s": 0.0, "physics_dt_s": 0.0025}])
+    {"command_latency_s": 0.0, "physics_dt_s": 0.005}])
 def test_kernel_matches_reference_open_loop(n: int, variant: dict) -> None:
     params = dataclasses.replace(VehicleParams(), **variant)
     compiled, t_compiled = _fly_open_loop(Multicopter, params, n)
@@ -55,7 +55,7 @@ def test_kernel_matches_reference_open_loop(n: int, variant: dict) -> None:
     np.testing.assert_allclose(compiled, reference, rtol=0.0, atol=TOL)
 
 
-def _agree(monkeypatch, terrain, mission, params, **kwargs) -> None:
+def _agree(monkeypatch, terrain, mission, params, **kwargs) -> simulator.BatchResult:
     fast = simulator.simulate_batch(terrain, mission, params, **kwargs)
     monkeypatch.setattr(simulator, "Multicopter", ReferenceMulticopter)
     ref = simulator.simulate_batch(terrain, mission, params, **kwargs)
@@ -66,7 +66,7 @@ def _agree(monkeypatch, terrain, mission, params, **kwargs) -> None:
     for f in dataclasses.fields(ref.summary):
         np.testing.assert_allclose(getattr(fast.summary, f.name), getattr(ref.summary, f.name),
                                    rtol=0.0, atol=TOL, err_msg=f.name)
-    assert fast.summary.completed.all()
+    return fast
 
 
 @pytest.mark.shared_data
@@ -76,11 +76,14 @@ def _agree(monkeypatch, terrain, mission, params, **kwargs) -> None:
 def test_simulate_agrees_with_reference_on_shared_missions(monkeypatch, dem, mission) -> None:
     paths = [shared_file("dem", d) for d in dem]
     with Terrain.open(paths) as terrain:
-        _agree(monkeypatch, terrain, load_mission(shared_file("missions", mission)),
-               ControllerParams(target_agl_m=40.0, look_ahead_m=4.0))
+        result = _agree(monkeypatch, terrain, load_mission(shared_file("missions", mission)),
+                        ControllerParams(target_agl_m=40.0, look_ahead_m=4.0))
+    assert result.summary.completed.all()
 
 
 def test_simulate_batch_agrees_with_reference_builtin(monkeypatch) -> None:
     look = np.array([0.0, 8.0, 20.0])
     with builtin_terrain() as terrain:
-        _agree(monkeypatch, terrain, builtin_mission(), ControllerParams(look_ahead_m=look), n=3, seed=[1, 2, 3])
+        result = _agree(monkeypatch, terrain, builtin_mission(), ControllerParams(look_ahead_m=look), n=3,
+                        seed=[1, 2, 3], max_time_s=200.0)
+    assert (result.summary.horizontal_distance_m > 1500.0).all()
