@@ -19,7 +19,7 @@ from terrafollow.mission import load_mission
 from terrafollow.scenario import builtin_mission
 from terrafollow.sim import simulator
 from terrafollow.terrain import Terrain, builtin_terrain
-from terrafollow.vehicle import Multicopter, VehicleParams
+from terrafollow.vehicle import Multicopter, VehicleParams, kernels
 from terrafollow.vehicle.multicopter import ReferenceMulticopter
 
 from conftest import shared_file
@@ -42,17 +42,23 @@ def _fly_open_loop(cls, params: VehicleParams, n: int, periods: int = 400):
     return np.array(out), veh.time_s
 
 
-@pytest.mark.parametrize("n", [1, 6])
-@pytest.mark.parametrize("variant", [
-    {}, {"sensing_delay_s": 0.07, "sensing_lag_s": 0.0}, {"psc_accz_p": 0.0, "thrust_time_constant_s": 0.0},
-    {"command_latency_s": 0.0, "physics_dt_s": 0.005}])
+VARIANTS = [{}, {"sensing_delay_s": 0.07, "sensing_lag_s": 0.0}, {"psc_accz_p": 0.0, "thrust_time_constant_s": 0.0},
+            {"command_latency_s": 0.0, "physics_dt_s": 0.005}]
+
+
+@pytest.mark.parametrize("n, variant", [(n, v) for n in (1, 6) for v in VARIANTS]
+                         + [(kernels.PARALLEL_MIN_N, VARIANTS[1])])  # the multi-threaded kernel
 def test_kernel_matches_reference_open_loop(n: int, variant: dict) -> None:
     params = dataclasses.replace(VehicleParams(), **variant)
     compiled, t_compiled = _fly_open_loop(Multicopter, params, n)
     reference, t_reference = _fly_open_loop(ReferenceMulticopter, params, n)
     assert t_compiled == t_reference
     assert np.abs(reference[..., :3]).max() > 100.0  # it went somewhere
-    np.testing.assert_allclose(compiled, reference, rtol=0.0, atol=TOL)
+    kinematic = slice(0, 12)  # positions, velocities, accelerations, desired velocities: m, m/s, m/s^2
+    np.testing.assert_allclose(compiled[..., kinematic], reference[..., kinematic], rtol=0.0, atol=TOL)
+    np.testing.assert_allclose(compiled[..., -1], reference[..., -1], rtol=0.0, atol=TOL)  # altitude estimate
+    # power follows the kinetic term m a.v: 1e-9 m/s^2 at 20 m/s on 3 kg is 6e-8 W, 1e-10 of ~600 W
+    np.testing.assert_allclose(compiled[..., 12:14], reference[..., 12:14], rtol=1e-10, atol=TOL)
 
 
 def _agree(monkeypatch, terrain, mission, params, **kwargs) -> simulator.BatchResult:

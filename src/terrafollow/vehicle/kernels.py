@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 STATE = ("px", "py", "pz", "vx", "vy", "vz", "ax", "ay", "az", "ux", "uy", "uz",
          "pdx", "pdy", "pdz", "vdx", "vdy", "vdz", "adx", "ady", "adz", "limx", "limy",
@@ -144,7 +144,99 @@ def _alpha(dt, tc):
 
 
 @njit(cache=True)
-def advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, hist_z, hist_lo, hist_n):
+def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
+                 duration_s):
+    """Vehicle ``i`` through the step schedule made by ``advance``; its column of ``x`` in place."""
+    kacc, iacc = prm[P_ACCZ_K], prm[P_ACCZ_I]
+    cx, cy, cz = x[CX, i], x[CY, i], x[CZ, i]
+    px, py, pz, vx, vy, vz = x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i]
+    ax, ay, az = x[AX, i], x[AY, i], x[AZ, i]
+    ux, uy, uz, jz = x[UX, i], x[UY, i], x[UZ, i], x[JZ, i]
+    pdx, pdy, pdz, vdx, vdy, vdz = x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i]
+    adx, ady, adz = x[ADX, i], x[ADY, i], x[ADZ, i]
+    lx, ly = x[LIMX, i], x[LIMY, i]
+    rho, alt_est = x[RHO, i], x[ALT_EST, i]
+    kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
+    kd_h0 = -0.5 * prm[P_CDA] / prm[P_MASS] * rho
+    kd_z = -0.5 * prm[P_CDA_UP] / prm[P_MASS] * rho
+    for k in range(steps):
+        dt = hs[k]
+        j = take[k]
+        if j >= 0:
+            cx, cy, cz = commands[j, i, 0], commands[j, i, 1], commands[j, i, 2]
+        if use[k]:
+            ccx, ccy, ccz = cx, cy, cz
+        else:
+            ccx = ccy = ccz = 0.0
+        hh = 0.5 * dt * dt
+        dpx, dpy, dpz = vdx * dt + hh * adx, vdy * dt + hh * ady, vdz * dt + hh * adz
+        dvx, dvy = adx * dt, ady * dt
+        ex, ey = pdx - px, pdy - py
+        wx, wy = vdx + kxy * ex - vx, vdy + kxy * ey - vy
+        if (dpx * lx + dpy * ly) > 0 and (ex * lx + ey * ly) > 0:
+            dpx, dpy = dpx * 0.0, dpy * 0.0
+        if (dvx * lx + dvy * ly) > 0 and (wx * lx + wy * ly) > 0 and (vdx * lx + vdy * ly) >= 0:
+            dvx, dvy = dvx * 0.0, dvy * 0.0
+        pdx, pdy, pdz = pdx + dpx, pdy + dpy, pdz + dpz
+        vdx, vdy, vdz = vdx + dvx, vdy + dvy, vdz + adz * dt
+
+        if vdz > prm[P_SPEED_UP]:
+            gain = (prm[P_OVERSPEED] / prm[P_SPEED_UP]) * vdz
+        elif vdz < -prm[P_SPEED_DN]:
+            gain = (-prm[P_OVERSPEED] / prm[P_SPEED_DN]) * vdz
+        else:
+            gain = 1.0
+        amax = prm[P_ACCEL_Z] * gain
+        adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, prm[P_MAX_DECEL_Z]), amax, prm[P_JERK_Z] * gain, dt)
+        adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, prm[P_ACCEL_XY], prm[P_JERK_XY], dt)
+
+        kd_h = kd_h0 * math.sqrt(vx * vx + vy * vy)
+        gx, gy, gz = kd_h * vx, kd_h * vy, kd_z * vz * abs(vz)
+        ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
+        ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
+        atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
+        h_max = (prm[P_G] + uz) * prm[P_TAN_MAX]
+        h_len = math.sqrt(ucx * ucx + ucy * ucy)
+        if h_len > h_max:
+            lx, ly = ucx, ucy
+            scale = h_max / max(h_len, 1e-12)
+            ucx, ucy = ucx * scale, ucy * scale
+        else:
+            lx = ly = 0.0
+        ux = ux + a_h[k] * (ucx - ux)
+        uy = uy + a_h[k] * (ucy - uy)
+        if kacc > 0:
+            eq = (kacc * (atz - gz) + jz) / (1.0 + kacc)
+            uz_new = eq + (uz - eq) * a_z[k]
+            jz = jz + iacc * (atz - uz_new - gz) * dt
+            uz = uz_new
+        else:
+            uz = (atz - gz) + (uz - (atz - gz)) * a_z[k]
+
+        ax, ay, az = ux + gx, uy + gy, uz + gz
+        px, py, pz = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz + vz * dt + hh * az
+        vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
+        # altitude estimate: the true altitude sensing_delay_s ago (time-stamped history), low-passed
+        hist_z[end0 + k, i] = pz
+        last, j0 = end0 + k, lo_at[k]
+        target = hist_t[last] - prm[P_SENSE_DELAY]
+        t0, z0 = hist_t[j0], hist_z[j0, i]
+        if j0 == last or t0 >= target:
+            delayed = z0
+        else:
+            delayed = z0 + (target - t0) / (hist_t[j0 + 1] - t0) * (hist_z[j0 + 1, i] - z0)
+        alt_est = alt_est + a_alt[k] * (delayed - alt_est)
+    x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i] = px, py, pz, vx, vy, vz
+    x[AX, i], x[AY, i], x[AZ, i], x[UX, i], x[UY, i], x[UZ, i], x[JZ, i] = ax, ay, az, ux, uy, uz, jz
+    x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i] = pdx, pdy, pdz, vdx, vdy, vdz
+    x[ADX, i], x[ADY, i], x[ADZ, i], x[LIMX, i], x[LIMY, i] = adx, ady, adz, lx, ly
+    x[CX, i], x[CY, i], x[CZ, i], x[ALT_EST, i] = cx, cy, cz, alt_est
+    power = electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho)
+    x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
+    x[POWER, i] = power
+
+
+def _advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, hist_z, hist_lo, hist_n):
     """Integrate every vehicle ``duration_s`` seconds in steps of ``dt_s``; state ``x`` (S, N) in place.
 
     ``due_s`` (P,) sorted times at which ``commands`` (P, N, 3) take effect (a step straddling
@@ -162,7 +254,8 @@ def advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, his
     a_h = np.empty(cap)
     a_z = np.empty(cap)
     a_alt = np.empty(cap)
-    kacc, iacc = prm[P_ACCZ_K], prm[P_ACCZ_I]
+    lo_at = np.empty(cap, np.int64)
+    kacc = prm[P_ACCZ_K]
     ttc = prm[P_THRUST_TC]
     # the schedule, the same for every vehicle
     end0 = hist_lo + hist_n
@@ -171,6 +264,7 @@ def advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, his
     t_end = t_s + duration_s
     nxt = 0
     k = 0
+    lo = hist_lo
     while t < t_end - _EPS_T:
         h = min(dt_s, t_end - t)
         if nxt < n_due:
@@ -188,98 +282,22 @@ def advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, his
         a_alt[k] = _alpha(h, prm[P_SENSE_LAG])
         t += h
         hist_t[end0 + k] = t
+        # the oldest history entry still needed: the one at or before sensing_delay_s ago
+        target = t - prm[P_SENSE_DELAY]
+        while lo < end0 + k and hist_t[lo + 1] <= target:
+            lo += 1
+        lo_at[k] = lo
         k += 1
     steps = k
-    lo_out = hist_lo
-    for i in range(n):
-        lo = hist_lo
-        cx, cy, cz = x[CX, i], x[CY, i], x[CZ, i]
-        px, py, pz, vx, vy, vz = x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i]
-        ax, ay, az = x[AX, i], x[AY, i], x[AZ, i]
-        ux, uy, uz, jz = x[UX, i], x[UY, i], x[UZ, i], x[JZ, i]
-        pdx, pdy, pdz, vdx, vdy, vdz = x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i]
-        adx, ady, adz = x[ADX, i], x[ADY, i], x[ADZ, i]
-        lx, ly = x[LIMX, i], x[LIMY, i]
-        rho, alt_est = x[RHO, i], x[ALT_EST, i]
-        kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
-        kd_h0 = -0.5 * prm[P_CDA] / prm[P_MASS] * rho
-        kd_z = -0.5 * prm[P_CDA_UP] / prm[P_MASS] * rho
-        for k in range(steps):
-            dt = hs[k]
-            j = take[k]
-            if j >= 0:
-                cx, cy, cz = commands[j, i, 0], commands[j, i, 1], commands[j, i, 2]
-            if use[k]:
-                ccx, ccy, ccz = cx, cy, cz
-            else:
-                ccx = ccy = ccz = 0.0
-            hh = 0.5 * dt * dt
-            dpx, dpy, dpz = vdx * dt + hh * adx, vdy * dt + hh * ady, vdz * dt + hh * adz
-            dvx, dvy = adx * dt, ady * dt
-            ex, ey = pdx - px, pdy - py
-            wx, wy = vdx + kxy * ex - vx, vdy + kxy * ey - vy
-            if (dpx * lx + dpy * ly) > 0 and (ex * lx + ey * ly) > 0:
-                dpx, dpy = dpx * 0.0, dpy * 0.0
-            if (dvx * lx + dvy * ly) > 0 and (wx * lx + wy * ly) > 0 and (vdx * lx + vdy * ly) >= 0:
-                dvx, dvy = dvx * 0.0, dvy * 0.0
-            pdx, pdy, pdz = pdx + dpx, pdy + dpy, pdz + dpz
-            vdx, vdy, vdz = vdx + dvx, vdy + dvy, vdz + adz * dt
+    for i in prange(n):
+        _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
+                     duration_s)
+    return t, t_cmd, nxt, lo, end0 + steps - lo
 
-            if vdz > prm[P_SPEED_UP]:
-                gain = (prm[P_OVERSPEED] / prm[P_SPEED_UP]) * vdz
-            elif vdz < -prm[P_SPEED_DN]:
-                gain = (-prm[P_OVERSPEED] / prm[P_SPEED_DN]) * vdz
-            else:
-                gain = 1.0
-            amax = prm[P_ACCEL_Z] * gain
-            adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, prm[P_MAX_DECEL_Z]), amax, prm[P_JERK_Z] * gain, dt)
-            adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, prm[P_ACCEL_XY], prm[P_JERK_XY], dt)
 
-            kd_h = kd_h0 * math.sqrt(vx * vx + vy * vy)
-            gx, gy, gz = kd_h * vx, kd_h * vy, kd_z * vz * abs(vz)
-            ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
-            ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
-            atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
-            h_max = (prm[P_G] + uz) * prm[P_TAN_MAX]
-            h_len = math.sqrt(ucx * ucx + ucy * ucy)
-            if h_len > h_max:
-                lx, ly = ucx, ucy
-                scale = h_max / max(h_len, 1e-12)
-                ucx, ucy = ucx * scale, ucy * scale
-            else:
-                lx = ly = 0.0
-            ux = ux + a_h[k] * (ucx - ux)
-            uy = uy + a_h[k] * (ucy - uy)
-            if kacc > 0:
-                eq = (kacc * (atz - gz) + jz) / (1.0 + kacc)
-                uz_new = eq + (uz - eq) * a_z[k]
-                jz = jz + iacc * (atz - uz_new - gz) * dt
-                uz = uz_new
-            else:
-                uz = (atz - gz) + (uz - (atz - gz)) * a_z[k]
+advance = njit(cache=True)(_advance)
+advance_parallel = njit(cache=True, parallel=True)(_advance)
+"""``advance`` with the vehicles shared among numba's threads (worth it from ``PARALLEL_MIN_N``)."""
 
-            ax, ay, az = ux + gx, uy + gy, uz + gz
-            px, py, pz = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz + vz * dt + hh * az
-            vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
-            # altitude estimate: the true altitude sensing_delay_s ago (time-stamped history), low-passed
-            hist_z[end0 + k, i] = pz
-            last = end0 + k
-            target = hist_t[last] - prm[P_SENSE_DELAY]
-            while lo < last and hist_t[lo + 1] <= target:
-                lo += 1
-            t0, z0 = hist_t[lo], hist_z[lo, i]
-            if lo == last or t0 >= target:
-                delayed = z0
-            else:
-                delayed = z0 + (target - t0) / (hist_t[lo + 1] - t0) * (hist_z[lo + 1, i] - z0)
-            alt_est = alt_est + a_alt[k] * (delayed - alt_est)
-        x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i] = px, py, pz, vx, vy, vz
-        x[AX, i], x[AY, i], x[AZ, i], x[UX, i], x[UY, i], x[UZ, i], x[JZ, i] = ax, ay, az, ux, uy, uz, jz
-        x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i] = pdx, pdy, pdz, vdx, vdy, vdz
-        x[ADX, i], x[ADY, i], x[ADZ, i], x[LIMX, i], x[LIMY, i] = adx, ady, adz, lx, ly
-        x[CX, i], x[CY, i], x[CZ, i], x[ALT_EST, i] = cx, cy, cz, alt_est
-        power = electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho)
-        x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
-        x[POWER, i] = power
-        lo_out = lo
-    return t, t_cmd, nxt, lo_out, end0 + steps - lo_out
+PARALLEL_MIN_N = 256
+"""Batches from this size are stepped on all cores: below it, starting the threads costs more."""

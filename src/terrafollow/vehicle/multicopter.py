@@ -359,7 +359,8 @@ class Multicopter(ReferenceMulticopter):
     ``position_m`` (N, 3): initial east/north/up, m (up in the DEM datum ~ AMSL). The vehicles
     start hovering with no command; ``time_s`` starts at 0. Each ``advance`` is one call of the
     compiled kernel :func:`terrafollow.vehicle.kernels.advance` over all vehicles and physics
-    steps; :class:`ReferenceMulticopter` is the same model in NumPy.
+    steps (on all cores from ``kernels.PARALLEL_MIN_N`` vehicles); :class:`ReferenceMulticopter`
+    is the same model in NumPy.
     """
 
     def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
@@ -368,6 +369,7 @@ class Multicopter(ReferenceMulticopter):
         self._x = np.array([np.broadcast_to(self._s[k], (self._n,)) for k in self._STATE], dtype=float)
         del self._s, self._hist
         self._prm = _kernel_params(params, self._tan_max, self._accz)
+        self._kernel = kernels.advance_parallel if self._n >= kernels.PARALLEL_MIN_N else kernels.advance
         self._hist_t = np.zeros(64)
         self._hist_z = np.zeros((64, self._n))
         self._hist_z[0] = self._x[kernels.PZ]
@@ -384,7 +386,7 @@ class Multicopter(ReferenceMulticopter):
         due = np.array([item[0] for item in pending], dtype=float)
         cmds = np.array([item[1] for item in pending], dtype=float).reshape(len(pending), self._n, 3)
         self._reserve_history(int(duration_s / dt) + len(pending) + 2)
-        self._t, self._t_cmd, taken, self._hist_lo, self._hist_n = kernels.advance(
+        self._t, self._t_cmd, taken, self._hist_lo, self._hist_n = self._kernel(
             x, self._prm, self._t, self._t_cmd, float(duration_s), dt, due, cmds,
             self._hist_t, self._hist_z, self._hist_lo, self._hist_n)
         del pending[:taken]
