@@ -9,6 +9,7 @@ import sys
 import tempfile
 import time
 
+from terrafollow.control.terrain_following import ReferenceController
 from terrafollow.sim import simulator, step
 from terrafollow.vehicle.multicopter import ReferenceMulticopter
 
@@ -26,14 +27,15 @@ print(time.perf_counter() - t1)
 
 
 @contextlib.contextmanager
-def reference_vehicle():
-    """Simulations and step responses run on ``ReferenceMulticopter`` (the NumPy model): the 'before'."""
-    saved = simulator.Multicopter, step.Multicopter
+def reference_models():
+    """Simulations and step responses on the NumPy vehicle and controller (the 'before')."""
+    saved = simulator.Multicopter, step.Multicopter, simulator.TerrainFollowingController
     simulator.Multicopter = step.Multicopter = ReferenceMulticopter
+    simulator.TerrainFollowingController = ReferenceController
     try:
         yield
     finally:
-        simulator.Multicopter, step.Multicopter = saved
+        simulator.Multicopter, step.Multicopter, simulator.TerrainFollowingController = saved
 
 
 def timed(fn, repeat: int = 1):

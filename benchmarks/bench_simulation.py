@@ -1,9 +1,15 @@
-"""Simulation speed: one Mulhacen mission (6.2 km), and throughput for batches of 1, 100 and 1000 vehicles.
+"""Simulation speed, compiled vehicle kernel (after) against the NumPy reference vehicle (before), same run.
 
-Prints wall times and simulated vehicle-seconds per wall-second. Goals (issue): a single mission
-well under a second, >= 1e5 vehicle-seconds per second for large batches. The paper's ArduSim
-runs about 100 vehicles in near real time (~1e2 vehicle-s/s). Uses ../shared/data when present,
-else the built-in Jacksboro scenario.
+- Mulhacen (two-tile SRTM mosaic, 6.2 km), one vehicle, full simulation + flight metrics after warm-up
+  (goal, issue 14: < 0.2 s wall);
+- batches of 1, 100 and 1000 vehicles, 120 s each (goal: >= 1e6 vehicle-s per wall-s at N = 1000);
+- a 100-configuration mission sweep (5 kp x 5 kd x 4 look-ahead on two 1 km built-in routes);
+- the fly loop's compute per control period for one vehicle: controller + terrain (goal < 0.2 ms).
+
+Wall and process CPU time are both printed: on a shared machine the wall time carries other jobs'
+load. Uses ../shared/data when present, else the built-in Jacksboro scenario.
+
+    .venv/bin/python benchmarks/bench_simulation.py
 """
 
 from __future__ import annotations
@@ -12,48 +18,99 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _compare import reference_models
 
-from terrafollow.control import ControllerParams
+from terrafollow.analysis.metrics import flight_metrics
+from terrafollow.control import ControllerParams, Observation, Route, TerrainFollowingController
+from terrafollow.geodesy import LocalFrame
 from terrafollow.mission import load_mission
 from terrafollow.scenario import builtin_mission
 from terrafollow.sim.simulator import simulate, simulate_batch
 from terrafollow.terrain import Terrain, builtin_terrain
+from terrafollow.tuning.autotune import mission_sweep
+from terrafollow.tuning.missions import BUILTIN_DEM, MissionSetup, random_routes
+from terrafollow.tuning.sweep import Grid
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def scenario():
-    dem, kml = SHARED / "dem" / "N37W004.hgt", SHARED / "missions" / "mulhacen_mountain.kml"
-    if dem.exists() and kml.exists():
-        return "Mulhacen (N37W004.hgt)", Terrain.open(dem), load_mission(kml)
+    dems = [SHARED / "dem" / "N37W004.hgt", SHARED / "dem" / "N36W004.hgt"]
+    kml = SHARED / "missions" / "mulhacen_mountain.kml"
+    if all(p.exists() for p in (*dems, kml)):
+        return "Mulhacen (N37W004 + N36W004)", Terrain.open(dems), load_mission(kml)
     return "built-in Jacksboro", builtin_terrain(), builtin_mission()
+
+
+def clock(fn, repeat: int = 1):
+    """(best wall s, CPU s of that call, result)."""
+    best = (float("inf"), 0.0, None)
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        w, c = time.perf_counter() - w0, time.process_time() - c0
+        if w < best[0]:
+            best = (w, c, out)
+    return best
 
 
 def main() -> None:
     name, terrain, mission = scenario()
     params = ControllerParams(target_agl_m=40.0, look_ahead_m=4.0)
-    with terrain:
-        simulate(terrain, mission, params)  # warm the DEM cache and imports
-        t0 = time.perf_counter()
+
+    def one():
         flight = simulate(terrain, mission, params)
-        wall = time.perf_counter() - t0
+        return flight, flight_metrics(flight.log, 40.0)
+
+    with terrain:
+        one()  # warm the DEM cache, imports and the compiled kernel
+        wall, cpu, (flight, _) = clock(one, repeat=3)
+        with reference_models():
+            wall0, cpu0, _ = clock(one)
         sim_s = float(flight.log.t_s[-1])
-        print(f"{name}: {mission.length_m:.0f} m mission, {sim_s:.0f} s simulated in {wall:.3f} s wall "
-              f"({sim_s / wall:.0f}x real time) -> goal < 1 s: {'PASS' if wall < 1.0 else 'FAIL'}")
-        base = None
+        print(f"{name}: {mission.length_m:.0f} m, {sim_s:.0f} s simulated + metrics: {wall:.3f} s wall "
+              f"({cpu:.3f} s CPU, {sim_s / wall:.0f}x real time) vs NumPy {wall0:.3f} s ({cpu0:.3f} s CPU): "
+              f"{wall0 / wall:.1f}x; goal < 0.2 s: {'PASS' if wall < 0.2 else 'FAIL'}")
+
         for n in (1, 100, 1000):
             look = np.linspace(0.0, 20.0, n)
-            t0 = time.perf_counter()
-            result = simulate_batch(terrain, mission, ControllerParams(target_agl_m=40.0, look_ahead_m=look),
-                                    n=n, max_time_s=120.0, record=False)
-            wall = time.perf_counter() - t0
-            vs = n * 120.0 if not result.summary.completed.any() else float(np.nansum(
-                np.where(result.summary.completed, result.summary.flight_time_s, 120.0)))
-            rate = vs / wall
-            base = base or rate
-            print(f"N={n:5d}: {vs:9.0f} vehicle-s in {wall:6.2f} s wall = {rate:10.0f} vehicle-s/s "
-                  f"({rate / base:6.1f}x N=1)")
-        print(f"large-batch goal >= 1e5 vehicle-s/s: {'PASS' if rate >= 1e5 else 'FAIL'}")
+            run = lambda: simulate_batch(terrain, mission, ControllerParams(target_agl_m=40.0, look_ahead_m=look),  # noqa: E731
+                                         n=n, max_time_s=120.0, record=False)
+            wall, cpu, result = clock(run)
+            with reference_models():
+                wall0, _, _ = clock(run)
+            s = result.summary
+            vs = float(np.sum(np.where(s.completed, s.flight_time_s, 120.0)))
+            print(f"N={n:5d}: {vs:9.0f} vehicle-s in {wall:6.2f} s wall ({cpu:6.2f} s CPU) = {vs / wall:9.0f} "
+                  f"vehicle-s/s vs NumPy {vs / wall0:9.0f}: {wall0 / wall:4.1f}x"
+                  + (f"; goal >= 1e6: {'PASS' if vs / wall >= 1e6 else 'FAIL'}" if n == 1000 else ""))
+
+        frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
+        log = flight.log
+        ctrl = TerrainFollowingController(params, Route.from_mission(mission, frame), terrain.local_ground(frame))
+        obs = [Observation(np.array([e]), np.array([n]), np.array([a]))
+               for e, n, a in zip(log.east_m, log.north_m, log.alt_m)]
+
+        def fly_loop():
+            ctrl.reset()
+            for o in obs:
+                ctrl.step(o)
+        wall, cpu, _ = clock(fly_loop, repeat=3)
+        per = wall / len(obs)
+        print(f"fly loop compute, controller + terrain, one vehicle: {per * 1e3:.3f} ms per period wall "
+              f"({cpu / len(obs) * 1e3:.3f} ms CPU) over the {len(obs)} periods of the flight; "
+              f"goal < 0.2 ms: {'PASS' if per < 2e-4 else 'FAIL'}")
+
+    cases = tuple(random_routes((BUILTIN_DEM,), 2, seed=1, leg_m=500.0))
+    setup = MissionSetup(cases=cases, replicates=1)
+    grid = Grid.of(kp=[0.5, 1.0, 1.5, 2.0, 2.5], kd=[0.1, 0.5, 1.0, 1.5, 1.9], look_ahead_m=[0.0, 4.0, 8.0, 16.0])
+    sweep = lambda: mission_sweep(grid, setup, workers=1, progress=False)  # noqa: E731
+    wall, cpu, result = clock(sweep)
+    with reference_models():
+        wall0, _, result0 = clock(sweep)
+    print(f"mission sweep, {len(grid)} configurations x {len(cases)} built-in 1 km routes, 1 process: {wall:.2f} s wall "
+          f"({cpu:.2f} s CPU) vs NumPy {wall0:.2f} s: {wall0 / wall:.1f}x; same best: "
+          f"{min(result.rows, key=lambda r: r['score']) == min(result0.rows, key=lambda r: r['score'])}")
 
 
 if __name__ == "__main__":

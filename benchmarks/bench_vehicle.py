@@ -14,7 +14,7 @@ import time
 import tracemalloc
 
 import numpy as np
-from _compare import first_call_s, reference_vehicle, timed
+from _compare import first_call_s, reference_models, timed
 
 from terrafollow.sim.step import step_response
 from terrafollow.vehicle import Multicopter, VehicleParams
@@ -52,7 +52,7 @@ def main() -> None:
           f"peak traced memory {peak / 2**20:.1f} MiB ({peak / 10_000:.0f} B per vehicle)")
     kp, kd = np.meshgrid(np.arange(0.0, 2.01, 0.1), np.arange(0.0, 2.01, 0.1))
     after, _ = timed(lambda: step_response(kp.ravel(), kd.ravel()).metrics())
-    with reference_vehicle():
+    with reference_models():
         before, _ = timed(lambda: step_response(kp.ravel(), kd.ravel()).metrics())
     print(f"441-gain step response (30 s each) + metrics: {after:.3f} s wall vs NumPy {before:.3f} s: "
           f"{before / after:.1f}x")

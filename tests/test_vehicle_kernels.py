@@ -1,5 +1,8 @@
 """The compiled vehicle kernel against the NumPy reference: the same flight to 1e-9.
 
+Closed loop, ``simulate_batch`` with both compiled models (vehicle and controller) against both
+NumPy references.
+
 ``Multicopter`` advances through ``terrafollow.vehicle.kernels`` (numba); ``ReferenceMulticopter``
 is the NumPy model it was translated from. Agreement is asserted on open-loop command sequences
 that reach every branch (lean limit, command latency splits, GUID_TIMEOUT braking, the sensing
@@ -15,6 +18,7 @@ import numpy as np
 import pytest
 
 from terrafollow.control import ControllerParams
+from terrafollow.control.terrain_following import ReferenceController
 from terrafollow.mission import load_mission
 from terrafollow.scenario import builtin_mission
 from terrafollow.sim import simulator
@@ -64,6 +68,7 @@ def test_kernel_matches_reference_open_loop(n: int, variant: dict) -> None:
 def _agree(monkeypatch, terrain, mission, params, **kwargs) -> simulator.BatchResult:
     fast = simulator.simulate_batch(terrain, mission, params, **kwargs)
     monkeypatch.setattr(simulator, "Multicopter", ReferenceMulticopter)
+    monkeypatch.setattr(simulator, "TerrainFollowingController", ReferenceController)
     ref = simulator.simulate_batch(terrain, mission, params, **kwargs)
     monkeypatch.undo()
     assert fast.columns.keys() == ref.columns.keys() and fast.columns["t_s"].shape == ref.columns["t_s"].shape

@@ -42,6 +42,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from terrafollow.control import kernels
 from terrafollow.control.pd import PAPER_KD, PAPER_KP, PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S, VerticalPD
 from terrafollow.errors import ConfigurationError
 from terrafollow.geodesy import LocalFrame
@@ -180,8 +181,9 @@ class Command:
     cross_track_m: NDArray[np.float64]
 
 
-class TerrainFollowingController:
-    """The paper's controller for N vehicles sharing one route; see the module docstring.
+class ReferenceController:
+    """The NumPy implementation of :class:`TerrainFollowingController`, kept as the reference of its
+    compiled kernels (same interface and commands to 1e-9, tests/test_control_kernels.py).
 
     Parameters
     ----------
@@ -339,6 +341,58 @@ class TerrainFollowingController:
             error_m=error, reference_m=reference, lookahead_east_m=look_e, lookahead_north_m=look_n,
             waypoint_index=t.copy(), horizontal_stop=stop, complete=self._complete.copy(),
             terrain_valid=valid, cross_track_m=cross,
+        )
+
+
+class TerrainFollowingController(ReferenceController):
+    """The paper's controller for N vehicles sharing one route; see the module docstring.
+
+    Each period is two compiled calls (:mod:`terrafollow.control.kernels`) either side of the
+    ground query; :class:`ReferenceController` is the same controller in NumPy.
+
+    Parameters
+    ----------
+    params : ControllerParams
+    route : Route
+    ground : GroundFunction
+        Terrain height at local points, DEM datum (e.g. ``Terrain.heights_local_m`` bound to a frame).
+    n : int
+        Number of vehicles, N.
+    """
+
+    def __init__(self, params: ControllerParams, route: Route, ground: GroundFunction, n: int = 1) -> None:
+        super().__init__(params, route, ground, n)
+        shape = (self.n,)
+        self._per_vehicle = tuple(np.array(np.broadcast_to(np.asarray(getattr(params, name), float), shape))
+                                  for name in ("target_agl_m", "kp", "kd", "max_v_ver_mps", "max_v_hor_mps"))
+        self._look_c = np.array(self._look)
+        self._leg_len_c = np.ascontiguousarray(self._leg_len, dtype=float)
+
+    def reset(self) -> None:
+        super().reset()
+        self._prev_error = np.zeros(self.n)
+        self._has_prev = False
+
+    def step(self, obs: Observation) -> Command:
+        """One control period: observation (arrays (N,)) -> command (arrays (N,))."""
+        east, north, alt = (np.ascontiguousarray(self._vector(v), dtype=float) for v in (obs.east_m, obs.north_m, obs.alt_m))
+        de, dn, dist, look_e, look_n = kernels.route_step(
+            east, north, self._target, self._complete, self._wp_e, self._wp_n, self._unit_e, self._unit_n,
+            self._leg_len_c, self._look_c, float(self.params.acceptance_radius_m))
+        ground_m, valid = self.ground(look_e, look_n)
+        p = self.params
+        agl, kp, kd, vmax_ver, vmax_hor = self._per_vehicle
+        v_e, v_n, v_up, error, reference, stop, valid, cross = kernels.command_step(
+            east, north, alt, np.ascontiguousarray(ground_m, dtype=float), np.ascontiguousarray(valid, dtype=bool),
+            self._target, self._complete, de, dn, dist, self._prev_error, self._has_prev, agl, kp, kd,
+            float(p.period_s), vmax_ver, vmax_hor, float(p.stop_fraction), p.steering == "leg",
+            float(p.cross_track_gain_per_s), float(p.approach_accel_mps2), self._corner_v2,
+            self._wp_e, self._wp_n, self._unit_e, self._unit_n)
+        self._has_prev = True
+        return Command(
+            v_east_mps=v_e, v_north_mps=v_n, v_up_mps=v_up, error_m=error, reference_m=reference,
+            lookahead_east_m=look_e, lookahead_north_m=look_n, waypoint_index=self._target.copy(),
+            horizontal_stop=stop, complete=self._complete.copy(), terrain_valid=valid, cross_track_m=cross,
         )
 
 
