@@ -23,6 +23,13 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from terrafollow.vehicle.energy import (
+    _ISA_EXPONENT,
+    _LAPSE_RATE_KPM,
+    _SEA_LEVEL_DENSITY_KGPM3,
+    _SEA_LEVEL_TEMPERATURE_K,
+)
+
 STATE = ("px", "py", "pz", "vx", "vy", "vz", "ax", "ay", "az", "ux", "uy", "uz",
          "pdx", "pdy", "pdz", "vdx", "vdy", "vdz", "adx", "ady", "adz", "limx", "limy",
          "cx", "cy", "cz", "rho", "power", "energy", "alt_est", "jz")
@@ -139,6 +146,13 @@ def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho):
 
 
 @njit(cache=True)
+def isa_density_kgpm3(alt_amsl_m):
+    """``energy.isa_density_kgpm3`` on one float."""
+    h = min(alt_amsl_m, 11000.0)
+    return _SEA_LEVEL_DENSITY_KGPM3 * (1.0 - _LAPSE_RATE_KPM * h / _SEA_LEVEL_TEMPERATURE_K) ** _ISA_EXPONENT
+
+
+@njit(cache=True)
 def _alpha(dt, tc):
     return 1.0 - math.exp(-dt / tc) if tc > 0 else 1.0
 
@@ -155,7 +169,8 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
     pdx, pdy, pdz, vdx, vdy, vdz = x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i]
     adx, ady, adz = x[ADX, i], x[ADY, i], x[ADZ, i]
     lx, ly = x[LIMX, i], x[LIMY, i]
-    rho, alt_est = x[RHO, i], x[ALT_EST, i]
+    rho = isa_density_kgpm3(x[PZ, i])  # the air density of the altitude at the start of the interval
+    alt_est = x[ALT_EST, i]
     kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
     kd_h0 = -0.5 * prm[P_CDA] / prm[P_MASS] * rho
     kd_z = -0.5 * prm[P_CDA_UP] / prm[P_MASS] * rho
@@ -230,7 +245,7 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
     x[AX, i], x[AY, i], x[AZ, i], x[UX, i], x[UY, i], x[UZ, i], x[JZ, i] = ax, ay, az, ux, uy, uz, jz
     x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i] = pdx, pdy, pdz, vdx, vdy, vdz
     x[ADX, i], x[ADY, i], x[ADZ, i], x[LIMX, i], x[LIMY, i] = adx, ady, adz, lx, ly
-    x[CX, i], x[CY, i], x[CZ, i], x[ALT_EST, i] = cx, cy, cz, alt_est
+    x[CX, i], x[CY, i], x[CZ, i], x[RHO, i], x[ALT_EST, i] = cx, cy, cz, rho, alt_est
     power = electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho)
     x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
     x[POWER, i] = power

@@ -380,7 +380,6 @@ class Multicopter(ReferenceMulticopter):
         if not duration_s >= 0 or not math.isfinite(duration_s):
             raise ConfigurationError(f"advance duration must be finite and >= 0 s, got {duration_s!r}")
         x = self._x
-        x[kernels.RHO] = isa_density_kgpm3(x[kernels.PZ])
         dt = self.params.physics_dt_s
         pending = self._pending
         due = np.array([item[0] for item in pending], dtype=float)
@@ -402,8 +401,11 @@ class Multicopter(ReferenceMulticopter):
         self._hist_t, self._hist_z, self._hist_lo = hist_t, hist_z, 0
 
     def _vec(self, *names: str) -> Array:
-        rows = [kernels.STATE.index(k) for k in names]
+        rows = [_ROW[k] for k in names]
         return self._x[rows[0]].copy() if len(rows) == 1 else self._x[rows].T.copy()
+
+
+_ROW = {name: i for i, name in enumerate(kernels.STATE)}
 
 
 def _kernel_params(params: VehicleParams, tan_max: float, accz: tuple[float, float]) -> Array:
