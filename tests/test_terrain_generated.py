@@ -10,7 +10,7 @@ from affine import Affine
 from pyproj import Transformer
 
 from terrafollow.cli.main import main
-from terrafollow.errors import ConfigurationError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
+from terrafollow.errors import ConfigurationError, CRSError, DEMOpenError, NoDataError, OutsideCoverageError, VerticalDatumError
 from terrafollow.geodesy import LocalFrame
 from terrafollow.terrain import Terrain, VerticalDatum
 
@@ -318,4 +318,26 @@ def test_geographic_raster_off_the_globe_is_refused(tmp_path):
                        transform=_north_up(-3.5, 1e6, 0.1, 0.1)) as dst:
         dst.write(np.ones((3, 4), np.float32), 1)
     with pytest.raises(DEMOpenError, match=r"polar\.tif: cell centres reach latitude"):
+        Terrain.open(path)
+
+
+def test_projected_coordinates_outside_the_projection_are_refused(tmp_path):
+    """A northing of 52 million km (a digit too many in a header) maps to some lat/lon that maps back elsewhere."""
+    path = tmp_path / "far.asc"
+    path.write_text("ncols 3\nnrows 2\nxllcorner 319370\nyllcorner 52242888227\ncellsize 90\nNODATA_value -9999\n"
+                    "1 2 3\n4 5 6\n")
+    with pytest.raises(DEMOpenError, match=r"far\.asc: the raster's area .* has no place on the globe"):
+        Terrain.open(path, crs=CRS)
+    path.write_text(path.read_text().replace("52242888227", "4110000"))
+    with Terrain.open(path, crs=CRS) as t:
+        assert 37.0 < t.bounds_wgs84[1] < 37.2
+
+
+def test_raster_on_another_celestial_body_is_a_crs_error_naming_the_file(tmp_path):
+    """PROJ relates no Mars (or damaged, off-Earth-sized) ellipsoid to WGS84: refused, not a ProjError traceback."""
+    path = tmp_path / "mars.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=4, height=3, count=1, dtype="float32",
+                       crs="+proj=longlat +a=3396190 +b=3376200 +no_defs", transform=_north_up(10.0, 20.0, 0.01, 0.01)) as dst:
+        dst.write(np.ones((3, 4), np.float32), 1)
+    with pytest.raises(CRSError, match=r"mars\.tif: PROJ cannot relate the CRS .*3396190 m\) to WGS84"):
         Terrain.open(path)

@@ -20,18 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from terrafollow.analysis.experiments import (
-    adjustment_experiment,
-    adjustment_markdown,
-    look_ahead_experiment,
-    look_ahead_markdown,
-    write_rows_csv,
-)
-from terrafollow.analysis.figures import comparison_figure
-from terrafollow.analysis.metrics import ground_contacts
 from terrafollow.cli._options import add_flight_arguments, open_flight
 from terrafollow.errors import ConfigurationError
-from terrafollow.sim.simulator import simulate
 
 
 def _distances(text: str) -> np.ndarray:
@@ -75,6 +65,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from terrafollow.sim.simulator import simulate
+    from terrafollow.analysis.experiments import (
+        adjustment_experiment,
+        adjustment_markdown,
+        look_ahead_experiment,
+        look_ahead_markdown,
+        write_rows_csv,
+    )
+    from terrafollow.analysis.figures import comparison_figure
+    from terrafollow.analysis.metrics import ground_contacts
+    from terrafollow.sim.simulator import simulate
+
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
     with terrain:
@@ -129,6 +131,7 @@ def _report(args: argparse.Namespace, terrain, setup, flights: list) -> None:
 
 
 def run_modes(args: argparse.Namespace) -> int:
+    from terrafollow.analysis.experiments import write_rows_csv
     from terrafollow.analysis.modes import CONTROLLERS, modes_experiment, modes_markdown
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]

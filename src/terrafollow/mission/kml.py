@@ -93,11 +93,17 @@ def _fromstring(data: bytes | str, path: str, what: str) -> ET.Element:
         raise MissionError(f"not well-formed XML, not a {what} file ({exc})", path=path, location=f"line {line}, column {column}") from None
 
 
+# what zipfile raises on damaged archives: its own errors, bad offsets and sizes (ValueError, EOFError),
+# unsupported versions or methods (NotImplementedError), encrypted entries (RuntimeError), bad streams
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, RuntimeError,
+               NotImplementedError, zlib.error, lzma.LZMAError)
+
+
 def _kmz_document(data: bytes, path: str) -> bytes:
     """The KML document of a KMZ; MissionError for a damaged archive or one inflating past MAX_DOCUMENT_BYTES."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError) as exc:  # damaged directory
+    except _ZIP_ERRORS as exc:  # a damaged directory, an unknown zip version
         raise MissionError(f"not a KMZ (zip) archive: {exc}", path=path) from None
     with archive:
         names = [n for n in archive.namelist() if n.lower().endswith(".kml")]
@@ -107,8 +113,7 @@ def _kmz_document(data: bytes, path: str) -> bytes:
         try:
             with archive.open(chosen) as member:
                 document = member.read(MAX_DOCUMENT_BYTES + 1)
-        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, OSError, EOFError, RuntimeError, NotImplementedError,
-                zlib.error, lzma.LZMAError) as exc:
+        except _ZIP_ERRORS as exc:
             raise MissionError(f"cannot read {chosen!r} from the KMZ archive: {exc}", path=path) from None
         if len(document) > MAX_DOCUMENT_BYTES:
             raise MissionError(f"{chosen!r} in the KMZ archive inflates to more than {MAX_DOCUMENT_BYTES} bytes, "
@@ -155,6 +160,23 @@ def _waypoints(geometry: ET.Element, path: str, label: str, single: bool) -> lis
     return waypoints
 
 
+def _placemarks(root: ET.Element, path: str) -> list[ET.Element]:
+    """Placemarks in document order; a Placemark inside another is an error (KML nests Features only
+    in a Document or Folder), which also keeps the per-Placemark searches below linear in the file size."""
+    found: list[ET.Element] = []
+    stack: list[tuple[ET.Element, bool]] = [(root, False)]
+    while stack:
+        element, inside = stack.pop()
+        is_placemark = _local(element.tag) == "Placemark"
+        if is_placemark:
+            if inside:
+                raise MissionError("a Placemark inside another Placemark; KML holds Placemarks in a Document or Folder",
+                                   path=path, location=f"Placemark #{len(found) + 1}")
+            found.append(element)
+        stack.extend((child, inside or is_placemark) for child in reversed(element))
+    return found
+
+
 def read_kml(data: bytes, path: str) -> Mission:
     """Read a KML or KMZ file's bytes (a zip is read as KMZ); see the module docstring."""
     is_kmz = data[:4] == b"PK\x03\x04"
@@ -164,7 +186,7 @@ def read_kml(data: bytes, path: str) -> Mission:
     if _local(root.tag) != "kml":
         raise MissionError(f"root element is <{_local(root.tag)}>, not <kml>", path=path)
 
-    placemarks = [e for e in root.iter() if _local(e.tag) == "Placemark"]
+    placemarks = _placemarks(root, path)
     labelled = []
     for k, placemark in enumerate(placemarks, start=1):
         name = one_line(_text(_child(placemark, "name")))

@@ -13,7 +13,7 @@ import json
 import platform
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, fields, is_dataclass
+from dataclasses import asdict, is_dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -50,9 +50,13 @@ def _esc(value: Any) -> str:
     return html.escape(str(value), quote=True)
 
 
+def _script_safe(text: str) -> str:
+    """JSON text safe inside a <script> element: no '</' can close it."""
+    return text.replace("</", "<\\/")
+
+
 def _json_script(obj: Any) -> str:
-    """JSON safe inside a <script> element (no '</' can close it)."""
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    return _script_safe(json.dumps(obj, separators=(",", ":"), allow_nan=False))
 
 
 def _frame(runs: Sequence[Run]) -> LocalFrame:
@@ -82,10 +86,10 @@ def _map_extent(views: Sequence[RunView], route: tuple[np.ndarray, np.ndarray] |
 
 
 def _figure_block(fig_id: str, fig, caption: str = "") -> str:
-    spec = json.loads(pio.to_json(fig, validate=False))
+    spec = _script_safe(pio.to_json(fig, validate=False, pretty=False))  # strict JSON: NaN written as null
     cap = f'<p class="caption">{caption}</p>' if caption else ""
     return (f'<div class="figure" id="{fig_id}"></div>\n'
-            f'<script type="application/json" id="{fig_id}-json">{_json_script(spec)}</script>\n{cap}')
+            f'<script type="application/json" id="{fig_id}-json">{spec}</script>\n{cap}')
 
 
 def _table(head: Sequence[str], rows: Sequence[Sequence[Any]], cls: str = "") -> str:
@@ -171,7 +175,9 @@ def _params_table(params: Any) -> str:
     items = asdict(params) if is_dataclass(params) else dict(params)
     if not items:
         return "<p>not recorded with this run</p>"
-    return _table(["parameter", "value"], [[k, _fmt_value(v)] for k, v in items.items()], "compact params")
+    cells = "".join(f"<div><dt>{_esc(k)}</dt><dd>{_esc(_fmt_value(v))}</dd></div>" for k, v in items.items())
+    return f'<dl class="kv">{cells}</dl>'
+
 
 
 def _fmt_value(v: Any) -> str:
@@ -257,7 +263,8 @@ def build_report(runs: Sequence[Run], terrain=None, title: str | None = None) ->
         ("Map", _figure_block("fig-map", map_figure(views, shade, route, datum),
                               "Hillshade computed from the DEM (light from the north-west), contours with the ground "
                               "height on hover. White: the mission's route, waypoints numbered as the controller counts "
-                              "them. Orange: where the stop rule held the horizontal speed at 0.")),
+                              "them. Wide bands: where it flew below 70 % of its cruise speed, coloured by cause "
+                              "(orange: the stop rule held the horizontal speed at 0; see Speeds and slow-downs).")),
         ("Height and ground", _figure_block("fig-profile", profile_figure(views, datum, band_m=band),
                                             "Green band: the wanted height above ground ± the paper's 5 m. Dotted red: "
                                             "fly's hard clearance envelope (no descent below the minimum clearance, no "
@@ -335,7 +342,7 @@ h2 { font-size:17px; margin:2px 0 8px; } h3 { font-size:15px; margin:16px 0 6px;
 .status.good { background:#e3f4e8; color:#1e7a3c; } .status.bad { background:#fbe4e4; color:#a1241b; }
 .cards { display:grid; grid-template-columns:repeat(auto-fill, minmax(165px, 1fr)); gap:8px; }
 .card { background:#fff; border:1px solid var(--line); border-radius:8px; padding:8px 10px; }
-.card .k { color:var(--muted); font-size:12px; } .card .v { font-size:18px; font-weight:600; }
+.card .k { color:var(--muted); font-size:12px; } .card .v { font-size:17px; font-weight:600; }
 .card.bad .v { color:#a1241b; }
 .figure { width:100%; }
 .caption { color:var(--muted); font-size:12.5px; margin:4px 2px 0; }
@@ -348,6 +355,10 @@ table.compact td { font-variant-numeric: tabular-nums; }
 details summary { cursor:pointer; color:#17324d; margin:6px 0; }
 .notes { color:#7a4b00; background:#fff7e6; border:1px solid #f3d9a4; border-radius:8px; padding:8px 26px; }
 code { background:#f0f3f7; padding:0 4px; border-radius:3px; }
+dl.kv { columns: 4 230px; column-gap: 28px; margin: 6px 0; font-size: 13px; }
+dl.kv div { display:flex; justify-content:space-between; border-bottom:1px solid var(--line); padding:3px 2px;
+            break-inside: avoid; }
+dl.kv dt { color:var(--muted); } dl.kv dd { margin:0 0 0 12px; font-variant-numeric: tabular-nums; }
 """
 
 _PAGE = """<!DOCTYPE html>
