@@ -210,7 +210,7 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
         ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
         ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
         atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
-        h_max = (prm[P_G] + uz) * prm[P_TAN_MAX]
+        h_max = prm[P_G] * prm[P_TAN_MAX]  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
         h_len = math.sqrt(ucx * ucx + ucy * ucy)
         if h_len > h_max:
             lx, ly = ucx, ucy
@@ -228,7 +228,8 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
         else:
             uz = (atz - gz) + (uz - (atz - gz)) * a_z[k]
 
-        ax, ay, az = ux + gx, uy + gy, uz + gz
+        tilt_gain = 1.0 + uz / prm[P_G]  # the lean atan(a_h / g) on a thrust that also lifts a_z
+        ax, ay, az = ux * tilt_gain + gx, uy * tilt_gain + gy, uz + gz
         px, py, pz = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz + vz * dt + hh * az
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
         # altitude estimate: the true altitude sensing_delay_s ago (time-stamped history), low-passed
