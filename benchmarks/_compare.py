@@ -15,14 +15,18 @@ from terrafollow.vehicle.multicopter import ReferenceMulticopter
 
 _FIRST_CALL = """
 import time
-t0 = time.perf_counter()
 import numpy as np
+from terrafollow.control import ControllerParams, Observation, Route, TerrainFollowingController
 from terrafollow.vehicle import Multicopter, VehicleParams
-t1 = time.perf_counter()
+t0 = time.perf_counter()
 veh = Multicopter(VehicleParams(), np.zeros((1, 3)))
 veh.set_velocity_command(np.ones((1, 3)))
 veh.advance(0.2)
-print(time.perf_counter() - t1)
+t1 = time.perf_counter()
+flat = lambda e, n: (np.zeros(np.shape(e)), np.ones(np.shape(e), bool))
+ctrl = TerrainFollowingController(ControllerParams(), Route(np.array([[0.0, 0.0], [100.0, 0.0]])), flat)
+ctrl.step(Observation(np.zeros(1), np.zeros(1), np.zeros(1)))
+print(t1 - t0, time.perf_counter() - t1)
 """
 
 
@@ -38,20 +42,25 @@ def reference_models():
         simulator.Multicopter, step.Multicopter, simulator.TerrainFollowingController = saved
 
 
-def timed(fn, repeat: int = 1):
-    """(best wall time in s, last result) of ``repeat`` calls."""
-    best, out = float("inf"), None
+def clock(fn, repeat: int = 1):
+    """(best wall s, CPU s of that call, its result) of ``repeat`` calls: on a shared machine the
+    wall time carries other jobs' load, the process CPU time less so."""
+    best = (float("inf"), 0.0, None)
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        w, c = time.perf_counter() - w0, time.process_time() - c0
+        if w < best[0]:
+            best = (w, c, out)
+    return best
 
 
-def first_call_s() -> tuple[float, float]:
-    """Wall time of the first ``advance`` in a fresh process: numba cache empty, then warm (s)."""
+def first_call_s() -> tuple[tuple[float, float], tuple[float, float]]:
+    """Wall time (s) of the first vehicle ``advance`` and the first controller ``step`` in a fresh
+    process, numba's cache empty (compiling), then in another with the cache warm (loading)."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        cold, warm = (float(subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True,
-                                           capture_output=True, text=True).stdout) for _ in range(2))
+        runs = [subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True, capture_output=True,
+                               text=True).stdout.split() for _ in range(2)]
+    cold, warm = ((float(a), float(b)) for a, b in runs)
     return cold, warm

@@ -14,11 +14,10 @@ load. Uses ../shared/data when present, else the built-in Jacksboro scenario.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
-from _compare import reference_models
+from _compare import clock, reference_models
 
 from terrafollow.analysis.metrics import flight_metrics
 from terrafollow.control import ControllerParams, Observation, Route, TerrainFollowingController
@@ -40,18 +39,6 @@ def scenario():
     if all(p.exists() for p in (*dems, kml)):
         return "Mulhacen (N37W004 + N36W004)", Terrain.open(dems), load_mission(kml)
     return "built-in Jacksboro", builtin_terrain(), builtin_mission()
-
-
-def clock(fn, repeat: int = 1):
-    """(best wall s, CPU s of that call, result)."""
-    best = (float("inf"), 0.0, None)
-    for _ in range(repeat):
-        w0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        w, c = time.perf_counter() - w0, time.process_time() - c0
-        if w < best[0]:
-            best = (w, c, out)
-    return best
 
 
 def main() -> None:

@@ -185,16 +185,7 @@ class Command:
 
 class ReferenceController:
     """The NumPy implementation of :class:`TerrainFollowingController`, kept as the reference of its
-    compiled kernels (same interface and commands to 1e-9, tests/test_control_kernels.py).
-
-    Parameters
-    ----------
-    params : ControllerParams
-    route : Route
-    ground : GroundFunction
-        Terrain height at local points, DEM datum (e.g. ``Terrain.heights_local_m`` bound to a frame).
-    n : int
-        Number of vehicles, N.
+    compiled kernels (same interface, parameters and commands to 1e-9, tests/test_control_kernels.py).
     """
 
     def __init__(self, params: ControllerParams, route: Route, ground: GroundFunction, n: int = 1) -> None:
