@@ -1,7 +1,7 @@
 """Vehicle-model speed, compiled kernel (after) against the NumPy reference (before), same run.
 
 One 650 s mission-length flight (N = 1), batches of 1000 and 10 000 vehicles (peak memory of the
-10 000), the 441-gain step-response grid, and numba's compile time of the vehicle and controller
+10 000), the 441-gain step search, and numba's compile time of the vehicle and controller
 kernels (first call in a fresh process with an empty cache, then with the cache warm). Goal (issue 14): >= 1e6 vehicle-s per
 wall-s for N = 1000 on 2 cores.
 
@@ -15,7 +15,7 @@ import tracemalloc
 import numpy as np
 from _compare import clock, first_call_s, reference_models
 
-from terrafollow.sim.step import step_response
+from terrafollow.tuning.step import step_search
 from terrafollow.vehicle import Multicopter, VehicleParams
 from terrafollow.vehicle.multicopter import ReferenceMulticopter
 
@@ -53,12 +53,13 @@ def main() -> None:
     tracemalloc.stop()
     print(f"N=10000   20 s simulated: {wall:6.3f} s wall, {cpu:6.3f} s CPU ({10_000 * 20.0 / wall:10.0f} vehicle-s/s), "
           f"peak traced memory {peak / 2**20:.1f} MiB ({peak / 10_000:.0f} B per vehicle)")
-    kp, kd = np.meshgrid(np.arange(0.0, 2.01, 0.1), np.arange(0.0, 2.01, 0.1))
-    after, cpu, _ = clock(lambda: step_response(kp.ravel(), kd.ravel()).metrics(), repeat=3)
+    search = lambda: step_search(workers=1, progress=False)  # noqa: E731
+    after, cpu, found = clock(search, repeat=3)
     with reference_models():
-        before, cpu0, _ = clock(lambda: step_response(kp.ravel(), kd.ravel()).metrics())
-    print(f"441-gain step response (30 s each) + metrics: {after:.3f} s wall ({cpu:.3f} s CPU) vs NumPy "
-          f"{before:.3f} s ({cpu0:.3f} s CPU): {before / after:.1f}x")
+        before, cpu0, found0 = clock(search)
+    print(f"441-gain step search (30 s step responses, cost, best pair), one process: {after:.3f} s wall "
+          f"({cpu:.3f} s CPU) vs NumPy {before:.3f} s ({cpu0:.3f} s CPU): {before / after:.1f}x; same best: "
+          f"{(found.best['kp'], found.best['kd']) == (found0.best['kp'], found0.best['kd'])}")
 
 
 if __name__ == "__main__":
