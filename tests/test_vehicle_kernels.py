@@ -34,7 +34,9 @@ STATE = ("position_m", "velocity_mps", "accel_mps2", "desired_velocity_mps", "po
 
 def _fly_open_loop(cls, params: VehicleParams, n: int, periods: int = 400):
     rng = np.random.default_rng(7)
-    veh = cls(params, np.tile([0.0, 0.0, 1500.0], (n, 1)), rng.normal(0.0, 2.0, (n, 3)))
+    start = np.tile([0.0, 0.0, 1500.0], (n, 1))
+    v0 = rng.normal(0.0, 2.0, (n, 3))
+    veh = cls(params, start, v0, desired_velocity_mps=0.5 * v0, desired_position_m=start + rng.normal(0.0, 1.0, (n, 3)))
     out = []
     for k in range(periods):
         if k % 80 < 60:  # then 4 s without a command: longer than GUID_TIMEOUT, the vehicle brakes

@@ -373,8 +373,9 @@ class Multicopter(ReferenceMulticopter):
     """
 
     def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
-                 accel_mps2: ArrayLike | None = None) -> None:
-        super().__init__(params, position_m, velocity_mps, accel_mps2)
+                 accel_mps2: ArrayLike | None = None, desired_velocity_mps: ArrayLike | None = None,
+                 desired_position_m: ArrayLike | None = None) -> None:
+        super().__init__(params, position_m, velocity_mps, accel_mps2, desired_velocity_mps, desired_position_m)
         self._x = np.array([np.broadcast_to(self._s[k], (self._n,)) for k in self._STATE], dtype=float)
         del self._s, self._hist
         self._prm = _kernel_params(params, self._tan_max, self._accz)
