@@ -42,7 +42,6 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from terrafollow.control import kernels
 from terrafollow.control.pd import PAPER_KD, PAPER_KP, PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S, VerticalPD
 from terrafollow.errors import ConfigurationError
 
@@ -355,6 +354,9 @@ class TerrainFollowingController(ReferenceController):
 
     def __init__(self, params: ControllerParams, route: Route, ground: GroundFunction, n: int = 1) -> None:
         super().__init__(params, route, ground, n)
+        from terrafollow.control import kernels  # numba, loaded when the first controller is made
+
+        self._kernels = kernels
         shape = (self.n,)
         self._per_vehicle = tuple(np.array(np.broadcast_to(np.asarray(getattr(params, name), float), shape))
                                   for name in ("target_agl_m", "kp", "kd", "max_v_ver_mps", "max_v_hor_mps"))
@@ -369,13 +371,13 @@ class TerrainFollowingController(ReferenceController):
     def step(self, obs: Observation) -> Command:
         """One control period: observation (arrays (N,)) -> command (arrays (N,))."""
         east, north, alt = (np.ascontiguousarray(self._vector(v), dtype=float) for v in (obs.east_m, obs.north_m, obs.alt_m))
-        de, dn, dist, look_e, look_n = kernels.route_step(
+        de, dn, dist, look_e, look_n = self._kernels.route_step(
             east, north, self._target, self._complete, self._wp_e, self._wp_n, self._unit_e, self._unit_n,
             self._leg_len_c, self._look_c, float(self.params.acceptance_radius_m))
         ground_m, valid = self.ground(look_e, look_n)
         p = self.params
         agl, kp, kd, vmax_ver, vmax_hor = self._per_vehicle
-        v_e, v_n, v_up, error, reference, stop, valid, cross = kernels.command_step(
+        v_e, v_n, v_up, error, reference, stop, valid, cross = self._kernels.command_step(
             east, north, alt, np.ascontiguousarray(ground_m, dtype=float), np.ascontiguousarray(valid, dtype=bool),
             self._target, self._complete, de, dn, dist, self._prev_error, self._has_prev, agl, kp, kd,
             float(p.period_s), vmax_ver, vmax_hor, float(p.stop_fraction), p.steering == "leg",

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.errors import ConfigurationError
-from terrafollow.vehicle import kernels
+from terrafollow.vehicle import layout
 from terrafollow.vehicle.energy import drag_force_n, isa_density_kgpm3, power_components_w
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
 from terrafollow.vehicle.shaping import (
@@ -86,7 +86,7 @@ class ReferenceMulticopter:
     start hovering with no command; ``time_s`` starts at 0.
     """
 
-    _STATE = kernels.STATE
+    _STATE = layout.STATE
 
     def __init__(self, params: VehicleParams, position_m: ArrayLike, velocity_mps: ArrayLike | None = None,
                  accel_mps2: ArrayLike | None = None, desired_velocity_mps: ArrayLike | None = None,
@@ -376,13 +376,14 @@ class Multicopter(ReferenceMulticopter):
                  accel_mps2: ArrayLike | None = None, desired_velocity_mps: ArrayLike | None = None,
                  desired_position_m: ArrayLike | None = None) -> None:
         super().__init__(params, position_m, velocity_mps, accel_mps2, desired_velocity_mps, desired_position_m)
+        from terrafollow.vehicle import kernels  # numba, loaded when the first vehicle is made
         self._x = np.array([np.broadcast_to(self._s[k], (self._n,)) for k in self._STATE], dtype=float)
         del self._s, self._hist
         self._prm = _kernel_params(params, self._tan_max, self._accz)
         self._kernel = kernels.advance_parallel if self._n >= kernels.PARALLEL_MIN_N else kernels.advance
         self._hist_t = np.zeros(64)
         self._hist_z = np.zeros((64, self._n))
-        self._hist_z[0] = self._x[kernels.PZ]
+        self._hist_z[0] = self._x[layout.PZ]
         self._hist_lo, self._hist_n = 0, 1
 
     def advance(self, duration_s: float) -> None:
@@ -415,15 +416,15 @@ class Multicopter(ReferenceMulticopter):
         return self._x[rows[0]].copy() if len(rows) == 1 else self._x[rows].T.copy()
 
 
-_ROW = {name: i for i, name in enumerate(kernels.STATE)}
+_ROW = {name: i for i, name in enumerate(layout.STATE)}
 
 
 def _kernel_params(params: VehicleParams, tan_max: float, accz: tuple[float, float]) -> Array:
-    """The kernel's parameter array (``kernels.PARAMS`` order)."""
+    """The kernel's parameter array (``layout.PARAMS`` order)."""
     derived = {"tan_angle_max": tan_max, "accz_k": accz[0], "accz_i": accz[1],
                "disc_area_m2": params.rotor_count * math.pi * params.rotor_radius_m ** 2,
                "gravity_mps2": GRAVITY_MPS2, "max_decel_z_mps2": MAX_DECEL_Z_MPS2, "overspeed_gain_z": OVERSPEED_GAIN_Z}
-    return np.array([derived[k] if k in derived else getattr(params, k) for k in kernels.PARAMS], dtype=float)
+    return np.array([derived[k] if k in derived else getattr(params, k) for k in layout.PARAMS], dtype=float)
 
 
 class _GaussMarkov:
