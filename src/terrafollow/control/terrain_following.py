@@ -362,6 +362,18 @@ class TerrainFollowingController(ReferenceController):
                                   for name in ("target_agl_m", "kp", "kd", "max_v_ver_mps", "max_v_hor_mps"))
         self._look_c = np.array(self._look)
         self._leg_len_c = np.ascontiguousarray(self._leg_len, dtype=float)
+        self._compile()
+
+    def _compile(self) -> None:
+        """Compile (or load from numba's cache) both kernels now, on copies of the state, not in the
+        first ``step``: a flight that makes its controller before the first period must not stall in it."""
+        zero, target, complete = np.zeros(self.n), self._target.copy(), self._complete.copy()
+        de, dn, dist, _, _ = self._kernels.route_step(zero, zero, target, complete, self._wp_e, self._wp_n,
+                                                      self._unit_e, self._unit_n, self._leg_len_c, self._look_c, 1.0)
+        agl, kp, kd, vmax_ver, vmax_hor = self._per_vehicle
+        self._kernels.command_step(zero, zero, zero, zero, np.ones(self.n, bool), target, complete, de, dn, dist,
+                                   zero.copy(), False, agl, kp, kd, 0.2, vmax_ver, vmax_hor, 0.9, False, 0.2, 1.5,
+                                   self._corner_v2, self._wp_e, self._wp_n, self._unit_e, self._unit_n)
 
     def reset(self) -> None:
         super().reset()

@@ -385,6 +385,10 @@ class Multicopter(ReferenceMulticopter):
         self._hist_z = np.zeros((64, self._n))
         self._hist_z[0] = self._x[layout.PZ]
         self._hist_lo, self._hist_n = 0, 1
+        # compile (or load from numba's cache) now, on copies, not in the first advance: an emulator
+        # or a flight that makes its vehicle before the session must not stall mid-session
+        self._kernel(self._x.copy(), self._prm, 0.0, 0.0, 0.0, params.physics_dt_s, np.zeros(0),
+                     np.zeros((0, self._n, 3)), self._hist_t.copy(), self._hist_z.copy(), 0, 1)
 
     def advance(self, duration_s: float) -> None:
         """Integrate ``duration_s`` seconds (>= 0) in physics steps; a last partial step if needed."""
