@@ -231,16 +231,10 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
     x[POWER, i] = power
 
 
-def _advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, hist_z, hist_lo, hist_n):
-    """Integrate every vehicle ``duration_s`` seconds in steps of ``dt_s``; state ``x`` (S, N) in place.
-
-    ``due_s`` (P,) sorted times at which ``commands`` (P, N, 3) take effect (a step straddling
-    one is split there). ``hist_t`` (H,) and ``hist_z`` (H, N): time-stamped true altitudes for
-    the sensing delay, live in ``[hist_lo, hist_lo + hist_n)``; the caller leaves room for one
-    entry per step (``int(duration_s / dt_s) + P + 2``). Returns ``(t_s, t_cmd_s, commands
-    taken, hist_lo, hist_n)`` after the interval.
-    """
-    n = x.shape[1]
+@njit(cache=True)
+def _schedule(prm, t_s, t_cmd_s, duration_s, dt_s, due_s, hist_t, hist_lo, hist_n):
+    """The step schedule of ``advance``, the same for every vehicle: step lengths, commands taken,
+    GUID_TIMEOUT, the lags' factors and the altitude history entries (times written to ``hist_t``)."""
     n_due = due_s.shape[0]
     cap = int(duration_s / dt_s) + n_due + 2
     hs = np.empty(cap)
@@ -283,16 +277,37 @@ def _advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, hi
             lo += 1
         lo_at[k] = lo
         k += 1
-    steps = k
-    for i in prange(n):
+    return k, hs, take, use, a_h, a_z, a_alt, lo_at, end0, t, t_cmd, nxt, lo
+
+
+@njit(cache=True)
+def advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, hist_z, hist_lo, hist_n):
+    """Integrate every vehicle ``duration_s`` seconds in steps of ``dt_s``; state ``x`` (S, N) in place.
+
+    ``due_s`` (P,) sorted times at which ``commands`` (P, N, 3) take effect (a step straddling
+    one is split there). ``hist_t`` (H,) and ``hist_z`` (H, N): time-stamped true altitudes for
+    the sensing delay, live in ``[hist_lo, hist_lo + hist_n)``; the caller leaves room for one
+    entry per step (``int(duration_s / dt_s) + P + 2``). Returns ``(t_s, t_cmd_s, commands
+    taken, hist_lo, hist_n)`` after the interval.
+    """
+    steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, t, t_cmd, nxt, lo = _schedule(
+        prm, t_s, t_cmd_s, duration_s, dt_s, due_s, hist_t, hist_lo, hist_n)
+    for i in range(x.shape[1]):
         _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
                      duration_s)
     return t, t_cmd, nxt, lo, end0 + steps - lo
 
 
-advance = njit(cache=True)(_advance)
-advance_parallel = njit(cache=True, parallel=True)(_advance)
-"""``advance`` with the vehicles shared among numba's threads (worth it from ``PARALLEL_MIN_N``)."""
+@njit(cache=True, parallel=True)
+def advance_parallel(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, hist_z, hist_lo, hist_n):
+    """``advance`` with the vehicles shared among numba's threads (worth it from ``PARALLEL_MIN_N``)."""
+    steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, t, t_cmd, nxt, lo = _schedule(
+        prm, t_s, t_cmd_s, duration_s, dt_s, due_s, hist_t, hist_lo, hist_n)
+    for i in prange(x.shape[1]):
+        _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
+                     duration_s)
+    return t, t_cmd, nxt, lo, end0 + steps - lo
+
 
 PARALLEL_MIN_N = 256
 """Batches from this size are stepped on all cores: below it, starting the threads costs more."""
