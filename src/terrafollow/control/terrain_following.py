@@ -192,17 +192,9 @@ class Command:
     cross_track_m: NDArray[np.float64]
 
 
-class TerrainFollowingController:
-    """The paper's controller for N vehicles sharing one route; see the module docstring.
-
-    Parameters
-    ----------
-    params : ControllerParams
-    route : Route
-    ground : GroundFunction
-        Terrain height at local points, DEM datum (e.g. ``Terrain.heights_local_m`` bound to a frame).
-    n : int
-        Number of vehicles, N.
+class ReferenceController:
+    """The NumPy implementation of :class:`TerrainFollowingController`, kept as the reference of its
+    compiled kernels (same interface, parameters and commands to 1e-9, tests/test_control_kernels.py).
     """
 
     def __init__(self, params: ControllerParams, route: Route, ground: GroundFunction, n: int = 1) -> None:
@@ -351,6 +343,73 @@ class TerrainFollowingController:
             error_m=error, reference_m=reference, lookahead_east_m=look_e, lookahead_north_m=look_n,
             waypoint_index=t.copy(), horizontal_stop=stop, complete=self._complete.copy(),
             terrain_valid=valid, cross_track_m=cross,
+        )
+
+
+class TerrainFollowingController(ReferenceController):
+    """The paper's controller for N vehicles sharing one route; see the module docstring.
+
+    Each period is two compiled calls (:mod:`terrafollow.control.kernels`) either side of the
+    ground query; :class:`ReferenceController` is the same controller in NumPy.
+
+    Parameters
+    ----------
+    params : ControllerParams
+    route : Route
+    ground : GroundFunction
+        Terrain height at local points, DEM datum (e.g. ``Terrain.heights_local_m`` bound to a frame).
+    n : int
+        Number of vehicles, N.
+    """
+
+    def __init__(self, params: ControllerParams, route: Route, ground: GroundFunction, n: int = 1) -> None:
+        super().__init__(params, route, ground, n)
+        from terrafollow.control import kernels  # numba, loaded when the first controller is made
+
+        self._kernels = kernels
+        shape = (self.n,)
+        self._per_vehicle = tuple(np.array(np.broadcast_to(np.asarray(getattr(params, name), float), shape))
+                                  for name in ("target_agl_m", "kp", "kd", "max_v_ver_mps", "max_v_hor_mps"))
+        self._look_c = np.array(self._look)
+        self._leg_len_c = np.ascontiguousarray(self._leg_len, dtype=float)
+        self._compile()
+
+    def _compile(self) -> None:
+        """Compile (or load from numba's cache) both kernels now, on copies of the state, not in the
+        first ``step``: a flight that makes its controller before the first period must not stall in it."""
+        zero, target, complete = np.zeros(self.n), self._target.copy(), self._complete.copy()
+        de, dn, dist, _, _ = self._kernels.route_step(zero, zero, target, complete, self._wp_e, self._wp_n,
+                                                      self._unit_e, self._unit_n, self._leg_len_c, self._look_c, 1.0)
+        agl, kp, kd, vmax_ver, vmax_hor = self._per_vehicle
+        self._kernels.command_step(zero, zero, zero, zero, np.ones(self.n, bool), target, complete, de, dn, dist,
+                                   zero.copy(), False, agl, kp, kd, 0.2, vmax_ver, vmax_hor, 0.9, False, 0.2, 1.5,
+                                   self._corner_v2, self._wp_e, self._wp_n, self._unit_e, self._unit_n)
+
+    def reset(self) -> None:
+        super().reset()
+        self._prev_error = np.zeros(self.n)
+        self._has_prev = False
+
+    def step(self, obs: Observation) -> Command:
+        """One control period: observation (arrays (N,)) -> command (arrays (N,))."""
+        east, north, alt = (np.ascontiguousarray(self._vector(v), dtype=float) for v in (obs.east_m, obs.north_m, obs.alt_m))
+        de, dn, dist, look_e, look_n = self._kernels.route_step(
+            east, north, self._target, self._complete, self._wp_e, self._wp_n, self._unit_e, self._unit_n,
+            self._leg_len_c, self._look_c, float(self.params.acceptance_radius_m))
+        ground_m, valid = self.ground(look_e, look_n)
+        p = self.params
+        agl, kp, kd, vmax_ver, vmax_hor = self._per_vehicle
+        v_e, v_n, v_up, error, reference, stop, valid, cross = self._kernels.command_step(
+            east, north, alt, np.ascontiguousarray(ground_m, dtype=float), np.ascontiguousarray(valid, dtype=bool),
+            self._target, self._complete, de, dn, dist, self._prev_error, self._has_prev, agl, kp, kd,
+            float(p.period_s), vmax_ver, vmax_hor, float(p.stop_fraction), p.steering == "leg",
+            float(p.cross_track_gain_per_s), float(p.approach_accel_mps2), self._corner_v2,
+            self._wp_e, self._wp_n, self._unit_e, self._unit_n)
+        self._has_prev = True
+        return Command(
+            v_east_mps=v_e, v_north_mps=v_n, v_up_mps=v_up, error_m=error, reference_m=reference,
+            lookahead_east_m=look_e, lookahead_north_m=look_n, waypoint_index=self._target.copy(),
+            horizontal_stop=stop, complete=self._complete.copy(), terrain_valid=valid, cross_track_m=cross,
         )
 
 
