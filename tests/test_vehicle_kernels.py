@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from terrafollow.control import ControllerParams
+from terrafollow.control import ControllerParams, terrain_following
 from terrafollow.control.terrain_following import ReferenceController
 from terrafollow.mission import load_mission
 from terrafollow.scenario import builtin_mission
@@ -70,7 +70,7 @@ def test_kernel_matches_reference_open_loop(n: int, variant: dict) -> None:
 def _agree(monkeypatch, terrain, mission, params, **kwargs) -> simulator.BatchResult:
     fast = simulator.simulate_batch(terrain, mission, params, **kwargs)
     monkeypatch.setattr(simulator, "Multicopter", ReferenceMulticopter)
-    monkeypatch.setattr(simulator, "TerrainFollowingController", ReferenceController)
+    monkeypatch.setattr(terrain_following, "TerrainFollowingController", ReferenceController)  # what build() makes
     ref = simulator.simulate_batch(terrain, mission, params, **kwargs)
     monkeypatch.undo()
     assert fast.columns.keys() == ref.columns.keys() and fast.columns["t_s"].shape == ref.columns["t_s"].shape

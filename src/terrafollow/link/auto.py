@@ -36,7 +36,7 @@ import numpy as np
 from terrafollow.errors import ConfigurationError, LinkError
 from terrafollow.control import Route
 from terrafollow.geodesy import LocalFrame
-from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
+from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, vehicle_params_from_autopilot
 from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import COPTER_MODES, GUIDED
 from terrafollow.link.mission_client import MissionClient, mismatches
@@ -116,12 +116,7 @@ class _AutoFlight:
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:
         s, cfg = self.session, self.config
-        s.request_telemetry()
-        s.check_clock()
-        s.check_rate()
-        s.read_params(LIMIT_PARAMS)
-        if cfg.set_params:
-            s.set_params(cfg.set_params)
+        s.set_up(cfg.set_params)
         self.vehicle = vehicle_params_from_autopilot({**ARDUCOPTER_DEFAULTS, **s.tel.params})
         lat, lon, alt = s.request_home()
         try:

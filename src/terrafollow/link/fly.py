@@ -24,7 +24,7 @@ import numpy as np
 from terrafollow.control import Observation, Route
 from terrafollow.errors import TerrafollowError
 from terrafollow.geodesy import LocalFrame
-from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS, vehicle_params_from_autopilot
+from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, vehicle_params_from_autopilot
 from terrafollow.link.config import FlyConfig
 from terrafollow.link.outcome import EXIT_PREFLIGHT_REFUSED, EXIT_SAFETY_STOP, FlightStop, FlyResult
 from terrafollow.link.recorder import FlightRecorder
@@ -97,12 +97,7 @@ class _Flight:
     # -------------------------------------------------------------- set-up
     def _prepare(self) -> None:
         cfg, s = self.config, self.session
-        s.request_telemetry()
-        s.check_clock()
-        s.check_rate()
-        s.read_params(LIMIT_PARAMS)
-        if cfg.set_params:
-            s.set_params(cfg.set_params)
+        s.set_up(cfg.set_params)
         s.wait_position_estimate(cfg.arm_timeout_s)
         self._configure_from_vehicle()
         self._preflight()

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from terrafollow.errors import LinkError
-from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS
+from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS
 from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import GUIDED, MAV_RESULT_NAMES, MODE_NAMES, Endpoint, command_long, mavlink, open_endpoint, param_name
 from terrafollow.link.outcome import EXIT_PREFLIGHT_REFUSED, FlightStop
@@ -208,6 +208,16 @@ class Session:
             time.sleep(0.01)
         hint = " (signing key mismatch?)" if cfg.signing_key is not None else ""
         raise LinkError(f"no autopilot heartbeat on {cfg.connect} within {cfg.heartbeat_timeout_s:g} s{hint}")
+
+    def set_up(self, set_params: dict[str, float]) -> None:
+        """After the first heartbeat: telemetry streams, clock and rate checks, the autopilot's limits
+        (``LIMIT_PARAMS``), then the parameters the user asked to set."""
+        self.request_telemetry()
+        self.check_clock()
+        self.check_rate()
+        self.read_params(LIMIT_PARAMS)
+        if set_params:
+            self.set_params(set_params)
 
     def request_telemetry(self) -> None:
         """GLOBAL_POSITION_INT at ``telemetry_rate_hz``, SYS_STATUS and EXTENDED_SYS_STATE (landed
