@@ -297,6 +297,24 @@ def test_ridge_points_keep_the_terrain_frame_route_above_the_dem(mulhacen_dem, m
     assert 0 < counts[30] < counts[100]
 
 
+def test_terrain_frame_route_keeps_the_route_points_in_order_with_the_ridge_points(mulhacen_dem, missions_dir):
+    from terrafollow.geodesy import path_length_m
+    from terrafollow.mission import load_mission
+    from terrafollow.terrain.ap_grid import ridge_points, terrain_frame_route
+    from terrafollow.terrain.egm96 import ardupilot_sampler
+
+    sample = ardupilot_sampler(mulhacen_dem)[0]
+    m = load_mission(missions_dir / "mulhacen_mountain.kml")
+    lat = np.array([w.lat_deg for w in m.waypoints])
+    lon = np.array([w.lon_deg for w in m.waypoints])
+    route = terrain_frame_route(sample, lat, lon, 40.0, 100, threshold_m=3.0)
+    extra = ridge_points(sample, lat, lon, 40.0, 100, threshold_m=3.0)
+    assert len(route) == len(lat) + sum(p.route_index is None for p in extra)
+    assert [(p.lat_deg, p.lon_deg) for p in route if p.source.startswith("route")] == list(zip(lat, lon))
+    assert path_length_m([p.lat_deg for p in route], [p.lon_deg for p in route]) == pytest.approx(m.length_m, abs=1.0)
+    assert min(p.alt_terrain_m for p in route) == 40.0 and max(p.alt_terrain_m for p in route) > 60.0
+
+
 def test_ap_terrain_model_asks_for_the_grids_sitl_asked_for_on_the_mulhacen_route(mulhacen_dem, missions_dir):
     """Flying the 6.19 km Mulhacen route at 10 m/s with TERRAIN_SPACING 100, the AP_Terrain model asks for
     17 grids, 952 blocks: what the ground-station script served ArduCopter SITL on the same route

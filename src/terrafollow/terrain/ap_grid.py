@@ -315,6 +315,38 @@ def ridge_points(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, 
             for i, c in sorted(correction.items()) if i not in route_index or c > 0.0]
 
 
+@dataclass(frozen=True)
+class TerrainFramePoint:
+    """One waypoint of a terrain-frame route: WGS84 degrees, the terrain-frame altitude (m above
+    ArduPilot's grid), and where it comes from (``route point N`` or ``ridge on leg N``)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_terrain_m: float
+    source: str
+
+
+def terrain_frame_route(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, agl_m: float, spacing_m: int,
+                        threshold_m: float = 5.0, step_m: float = 5.0) -> list[TerrainFramePoint]:
+    """The route as MAV_FRAME_GLOBAL_TERRAIN_ALT waypoints for ArduPilot's grid of ``spacing_m``: its own
+    points at ``agl_m`` (raised where :func:`ridge_points` says) with the ridge points inserted, in order
+    along the route, for ``plan --frame terrain`` to write as frame 10 NAV_WAYPOINTs."""
+    lat, lon = check_lat_lon(lat_deg, lon_deg)
+    lat, lon = np.ravel(lat), np.ravel(lon)
+    extra = ridge_points(sample, lat, lon, agl_m, spacing_m, threshold_m, step_m)
+    raised = {p.route_index: p.alt_terrain_m for p in extra if p.route_index is not None}
+    inserted: dict[int, list[RidgePoint]] = {}
+    for p in extra:
+        if p.route_index is None:
+            inserted.setdefault(p.leg, []).append(p)
+    out: list[TerrainFramePoint] = []
+    for i in range(lat.size):
+        out.append(TerrainFramePoint(float(lat[i]), float(lon[i]), raised.get(i, float(agl_m)), f"route point {i + 1}"))
+        for p in sorted(inserted.get(i, []), key=lambda q: q.along_m):
+            out.append(TerrainFramePoint(p.lat_deg, p.lon_deg, p.alt_terrain_m, f"ridge on leg {i + 1}"))
+    return out
+
+
 def _densify(lat: NDArray[np.float64], lon: NDArray[np.float64], step_m: float):
     """Points every ~``step_m`` along the geodesic legs, with the route's own vertices included."""
     la, lo, along, leg, vertex = [], [], [], [], []
