@@ -16,13 +16,11 @@ figures are the protocol's and the budget's, not this machine's. Prints, for TER
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 
 from terrafollow.geodesy import GEOD
 from terrafollow.link.emulator.ap_terrain import ApTerrain

@@ -110,7 +110,7 @@ class GridBlock:
 
     ``ref_lat_e7``, ``ref_lon_e7``: its degree reference; ``grid_idx_x``, ``grid_idx_y``: its index
     north and east of the reference; ``aligned``: the corner is where ArduPilot 4.1+ computes it
-    (False: points are offset from the corner as MAVProxy does).
+    (False: points are offset from the corner with ``offset_latlng``, as MAVProxy and ``terrain_gen.py`` do).
     """
 
     lat_e7: int
@@ -139,9 +139,8 @@ class GridBlock:
         gx = int(round(float(north) / (GRID_STRIDE_X * s)))
         gy = int(round(float(east) / (GRID_STRIDE_Y * s)))
         block = cls.at(ref_lat_deg, ref_lon_deg, gx, gy, s)
-        if abs(block.lat_e7 - lat_e7) <= _CORNER_TOLERANCE_E7 and abs(block.lon_e7 - lon_e7) <= _CORNER_TOLERANCE_E7:
-            return cls(int(lat_e7), int(lon_e7), s, block.ref_lat_e7, block.ref_lon_e7, gx, gy, True)
-        return cls(int(lat_e7), int(lon_e7), s, block.ref_lat_e7, block.ref_lon_e7, gx, gy, False)
+        aligned = abs(block.lat_e7 - lat_e7) <= _CORNER_TOLERANCE_E7 and abs(block.lon_e7 - lon_e7) <= _CORNER_TOLERANCE_E7
+        return cls(int(lat_e7), int(lon_e7), s, block.ref_lat_e7, block.ref_lon_e7, gx, gy, aligned)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -160,12 +159,6 @@ class GridBlock:
             return (lat0 + dlat) * 1e-7, lon * 1e-7
         return node_latlon(self.ref_lat_e7, self.ref_lon_e7, self.grid_idx_x * GRID_STRIDE_X + ix,
                            self.grid_idx_y * GRID_STRIDE_Y + iy, s)
-
-    def subgrid_latlon(self, gridbit: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The 16 points of block ``gridbit`` in TERRAIN_DATA ``data[]`` order (data[x * 4 + y], x north)."""
-        x0, y0 = gridbit_origin(gridbit)
-        k = np.arange(MAVLINK_SIZE * MAVLINK_SIZE)
-        return self.point_latlon(x0 + k // MAVLINK_SIZE, y0 + k % MAVLINK_SIZE)
 
 
 def node_latlon(ref_lat_e7: int, ref_lon_e7: int, node_x: ArrayLike, node_y: ArrayLike,
@@ -195,12 +188,6 @@ class GridPosition:
         """The grid that holds location ``i``."""
         return GridBlock.at(int(self.ref_lat_e7[i]) // _E7, int(self.ref_lon_e7[i]) // _E7,
                             int(self.node_x[i]) // GRID_STRIDE_X, int(self.node_y[i]) // GRID_STRIDE_Y, self.spacing_m)
-
-    def gridbits(self) -> NDArray[np.int64]:
-        """The block number of location's cell corner in its grid (what must be loaded first)."""
-        ix = self.node_x % GRID_STRIDE_X
-        iy = self.node_y % GRID_STRIDE_Y
-        return iy // MAVLINK_SIZE + BLOCK_MUL_Y * (ix // MAVLINK_SIZE)
 
 
 def grid_position(lat_deg: ArrayLike, lon_deg: ArrayLike, spacing_m: int) -> GridPosition:
