@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-
 from terrafollow.geodesy import GEOD
 from terrafollow.link.emulator.ap_terrain import ApTerrain
 from terrafollow.link.mav import Endpoint, mavlink
