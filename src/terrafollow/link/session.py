@@ -56,6 +56,7 @@ class Telemetry:
     boot_ms: int | None = None
     position_t: float = -math.inf
     position_seq: int = 0
+    has_estimate: bool = False
     battery_pct: int = -1
     voltage_v: float = math.nan
     current_a: float = math.nan
@@ -63,6 +64,8 @@ class Telemetry:
     params: dict[str, float] = field(default_factory=dict)
     acks: dict[int, int] = field(default_factory=dict)
     texts: list[str] = field(default_factory=list)
+    landed_state: int | None = None
+    landed_state_t: float = -math.inf
     battery_warning: str = ""
 
 
@@ -126,12 +129,15 @@ class Session:
             tel.v_ned_mps = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
             tel.position_t = now
             tel.position_seq += 1
+            tel.has_estimate = msg.lat != 0 or msg.lon != 0  # ArduPilot sends zeros before the EKF has a position
             if len(self._boot_wall) < 200:
                 self._boot_wall.append((time.monotonic(), tel.boot_ms))
         elif kind == "SYS_STATUS":
             tel.battery_pct = int(msg.battery_remaining)
             tel.voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 0xFFFF else math.nan
             tel.current_a = msg.current_battery * 1e-2 if msg.current_battery >= 0 else math.nan
+        elif kind == "EXTENDED_SYS_STATE":
+            tel.landed_state, tel.landed_state_t = int(msg.landed_state), now
         elif kind == "HOME_POSITION":
             tel.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         elif kind == "PARAM_VALUE":
@@ -201,17 +207,31 @@ class Session:
         raise LinkError(f"no autopilot heartbeat on {cfg.connect} within {cfg.heartbeat_timeout_s:g} s{hint}")
 
     def request_telemetry(self) -> None:
-        """GLOBAL_POSITION_INT at ``telemetry_rate_hz`` and SYS_STATUS at 2 Hz; wait for positions."""
+        """GLOBAL_POSITION_INT at ``telemetry_rate_hz``, SYS_STATUS and EXTENDED_SYS_STATE (landed
+        state) at 2 Hz; wait for positions."""
         cfg = self.config
         rate_us = 1e6 / cfg.telemetry_rate_hz
         for msg_id, interval in ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, rate_us),
-                                 (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 5e5)):
+                                 (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 5e5),
+                                 (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5e5)):
             result = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval, timeout_s=1.0, retries=5)
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 self.out(f"warning: SET_MESSAGE_INTERVAL {msg_id} answered {result_name(result, 'nothing')}")
         if not self.wait(lambda: self.tel.position_seq >= 3, 5.0):
             raise LinkError("no GLOBAL_POSITION_INT telemetry after requesting it at "
                             f"{cfg.telemetry_rate_hz:g} Hz")
+
+    def wait_position_estimate(self, timeout_s: float) -> None:
+        """Wait until GLOBAL_POSITION_INT carries the EKF's position (ArduPilot reports lat, lon and
+        altitudes 0 before it has one, ~10 s after boot on SITL); LinkError after ``timeout_s``."""
+        if self.tel.has_estimate:
+            return
+        self.out(f"waiting for the autopilot's position estimate (up to {timeout_s:g} s)")
+        if not self.wait(lambda: self.tel.has_estimate, timeout_s, poll_s=0.05):
+            raise LinkError(f"the autopilot reported no position estimate within {timeout_s:g} s "
+                            "(GLOBAL_POSITION_INT still at 0, 0): GNSS fix / EKF origin missing")
+        self.out(f"position estimate: {self.tel.lat_deg:.7f}, {self.tel.lon_deg:.7f}, "
+                 f"{self.tel.amsl_alt_m:.1f} m AMSL")
 
     def check_clock(self) -> None:
         """Refuse a ``speedup`` that does not match the vehicle's clock (30 % tolerance)."""

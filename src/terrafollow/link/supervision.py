@@ -11,7 +11,9 @@ In order of precedence each period (:meth:`Supervisor.check_link`, then the chec
   can fly between two samples, ground under the vehicle the DEM does not cover (or a void), DEM
   gap within stopping distance ahead, low battery (then LAND);
 - ``Supervisor.command_checks`` (``check(sample, command) -> SafetyStop | None``): the controller's
-  look-ahead point over ground the DEM does not cover.
+  look-ahead point over ground the DEM does not cover;
+- ``fly`` adds the progress watchdog's checks (:mod:`~terrafollow.link.watchdog`): no progress
+  along the route, landed state ON_GROUND, a crash / ground-contact STATUSTEXT.
 
 A :class:`SafetyStop` is carried out by ``fly`` (hold, climb to a safe height, exit 13). A new check
 is one more callable appended to ``checks`` or ``command_checks``.
@@ -31,7 +33,6 @@ from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import GUIDED
 from terrafollow.link.outcome import EXIT_LINK_LOST, EXIT_PILOT_TAKEOVER, FlightStop
 from terrafollow.link.session import Telemetry, mode_name
-from terrafollow.vehicle.multicopter import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
 
@@ -74,14 +75,15 @@ def check_pilot(tel: Telemetry) -> None:
 class Supervisor:
     """The safety checks of one flight, with the state they keep between ticks."""
 
-    def __init__(self, config: FlyConfig, terrain, frame: LocalFrame, vehicle: VehicleParams) -> None:
+    def __init__(self, config: FlyConfig, terrain, frame: LocalFrame, vehicle: VehicleParams,
+                 reach_mps: float) -> None:
         self.config = config
         self.terrain = terrain
         self.frame = frame
         self.vehicle = vehicle
         self.last_ground_m: float | None = None
         self._last_pos: tuple[float, float, int, int] | None = None  # east, north, time_boot_ms, seq
-        self._reach_mps = float(max_level_speed_mps(vehicle, 0.0))
+        self._reach_mps = float(reach_mps)  # lean-limited top speed at the vehicle's altitude, m/s
         self.checks: list[SampleCheck] = [self.gnss_jump, self.dem_under_vehicle, self.dem_ahead, self.battery]
         self.command_checks: list[CommandCheck] = [self.look_ahead_on_dem]
 
