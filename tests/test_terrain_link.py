@@ -176,3 +176,10 @@ def test_fly_auto_serves_terrain_for_the_uploaded_mission(tmp_path, mulhacen):
         assert np.allclose(model.mission, planned, atol=1e-6) and model.mission_checked
         assert model.statistics()[0] == 0
         assert_grid_matches_the_dem(emu, terrain, planned)
+
+
+def test_serve_terrain_names_a_serial_port_that_does_not_exist(mulhacen, capsys):
+    _, paths = mulhacen
+    code = main(["serve-terrain", "--connect", "/dev/ttyNOSUCH0,57600", "--dem", *paths, "--duration", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "/dev/ttyNOSUCH0" in err and "cannot open MAVLink connection" in err
