@@ -369,3 +369,27 @@ def test_ap_terrain_model_asks_for_the_grids_sitl_asked_for_on_the_mulhacen_rout
     # the longest stretch with blocks pending is the mission prefetch before take-off (measured 27 s:
     # 11 grids at one request per 2 s, and re-requests of grids the 12-grid cache evicted meanwhile)
     assert max(stretches) <= 30.0
+
+
+def test_signed_frames_are_counted_in_the_budget(mulhacen_dem):
+    """With MAVLink 2 signing each TERRAIN_DATA is 13 bytes longer (68); the budget counts what is sent."""
+    clock = Clock()
+    ep, wire = endpoint(255)
+    mav = ep.conn.mav
+    mav.signing.secret_key = bytes(range(32))
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = 1
+    mav.signing.timestamp = 1
+    cfg = TerrainServiceConfig(budget_bytes_per_s=680.0, burst_bytes=136)
+    svc = TerrainService.from_terrain(mulhacen_dem, cfg, log=lambda _: None, clock=clock)
+    b = grid_position(*MULHACEN, 100).block()
+    svc.handle(request(b.lat_e7, b.lon_e7, 100))
+    sent = []
+    while clock.t <= 1.0 + 1e-9:
+        svc.pump(ep)
+        sent += wire.messages()
+        clock.t += 0.01
+    sizes = [len(m.get_msgbuf()) for m in sent]
+    # 68 bytes; 67 for gridbit 0 (MAVLink 2 drops the payload's trailing zero byte, gridbit is last on the wire)
+    assert set(sizes) <= {TERRAIN_DATA_FRAME_BYTES + 12, TERRAIN_DATA_FRAME_BYTES + 13}
+    assert sum(sizes) <= 136 + 680 * 1.0 and len(sent) == (136 + 680) // 68   # the burst, then 10 frames a second

@@ -36,7 +36,7 @@ from terrafollow.terrain.ap_grid import (BLOCKS_PER_GRID, FULL_MASK, GRID_SIZE_X
                                          HeightSampler, gridbit_origin, grid_heights_m, to_int16_m)
 
 SERIAL_57600_BYTES_PER_S = 57600 / 10   # 8N1: 10 bits on the wire per byte
-TERRAIN_DATA_FRAME_BYTES = 12 + 43      # MAVLink 2 header 10 + checksum 2 + full payload; + 13 when signed
+TERRAIN_DATA_FRAME_BYTES = 12 + 43      # MAVLink 2 header 10 + checksum 2 + payload 43 (42 for gridbit 0); + 13 signed
 _GRID_CACHE = 64                        # grids of heights kept (a grid is 896 points)
 
 
