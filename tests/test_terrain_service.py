@@ -297,6 +297,24 @@ def test_ridge_points_keep_the_terrain_frame_route_above_the_dem(mulhacen_dem, m
     assert 0 < counts[30] < counts[100]
 
 
+def test_terrain_frame_route_keeps_the_route_points_in_order_with_the_ridge_points(mulhacen_dem, missions_dir):
+    from terrafollow.geodesy import path_length_m
+    from terrafollow.mission import load_mission
+    from terrafollow.terrain.ap_grid import ridge_points, terrain_frame_route
+    from terrafollow.terrain.egm96 import ardupilot_sampler
+
+    sample = ardupilot_sampler(mulhacen_dem)[0]
+    m = load_mission(missions_dir / "mulhacen_mountain.kml")
+    lat = np.array([w.lat_deg for w in m.waypoints])
+    lon = np.array([w.lon_deg for w in m.waypoints])
+    route = terrain_frame_route(sample, lat, lon, 40.0, 100, threshold_m=3.0)
+    extra = ridge_points(sample, lat, lon, 40.0, 100, threshold_m=3.0)
+    assert len(route) == len(lat) + sum(p.route_index is None for p in extra)
+    assert [(p.lat_deg, p.lon_deg) for p in route if p.source.startswith("route")] == list(zip(lat, lon))
+    assert path_length_m([p.lat_deg for p in route], [p.lon_deg for p in route]) == pytest.approx(m.length_m, abs=1.0)
+    assert min(p.alt_terrain_m for p in route) == 40.0 and max(p.alt_terrain_m for p in route) > 60.0
+
+
 def test_ap_terrain_model_asks_for_the_grids_sitl_asked_for_on_the_mulhacen_route(mulhacen_dem, missions_dir):
     """Flying the 6.19 km Mulhacen route at 10 m/s with TERRAIN_SPACING 100, the AP_Terrain model asks for
     17 grids, 952 blocks: what the ground-station script served ArduCopter SITL on the same route
@@ -351,3 +369,27 @@ def test_ap_terrain_model_asks_for_the_grids_sitl_asked_for_on_the_mulhacen_rout
     # the longest stretch with blocks pending is the mission prefetch before take-off (measured 27 s:
     # 11 grids at one request per 2 s, and re-requests of grids the 12-grid cache evicted meanwhile)
     assert max(stretches) <= 30.0
+
+
+def test_signed_frames_are_counted_in_the_budget(mulhacen_dem):
+    """With MAVLink 2 signing each TERRAIN_DATA is 13 bytes longer (68); the budget counts what is sent."""
+    clock = Clock()
+    ep, wire = endpoint(255)
+    mav = ep.conn.mav
+    mav.signing.secret_key = bytes(range(32))
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = 1
+    mav.signing.timestamp = 1
+    cfg = TerrainServiceConfig(budget_bytes_per_s=680.0, burst_bytes=136)
+    svc = TerrainService.from_terrain(mulhacen_dem, cfg, log=lambda _: None, clock=clock)
+    b = grid_position(*MULHACEN, 100).block()
+    svc.handle(request(b.lat_e7, b.lon_e7, 100))
+    sent = []
+    while clock.t <= 1.0 + 1e-9:
+        svc.pump(ep)
+        sent += wire.messages()
+        clock.t += 0.01
+    sizes = [len(m.get_msgbuf()) for m in sent]
+    # 68 bytes; 67 for gridbit 0 (MAVLink 2 drops the payload's trailing zero byte, gridbit is last on the wire)
+    assert set(sizes) <= {TERRAIN_DATA_FRAME_BYTES + 12, TERRAIN_DATA_FRAME_BYTES + 13}
+    assert sum(sizes) <= 136 + 680 * 1.0 and len(sent) == (136 + 680) // 68   # the burst, then 10 frames a second

@@ -110,7 +110,7 @@ class GridBlock:
 
     ``ref_lat_e7``, ``ref_lon_e7``: its degree reference; ``grid_idx_x``, ``grid_idx_y``: its index
     north and east of the reference; ``aligned``: the corner is where ArduPilot 4.1+ computes it
-    (False: points are offset from the corner as MAVProxy does).
+    (False: points are offset from the corner with ``offset_latlng``, as MAVProxy and ``terrain_gen.py`` do).
     """
 
     lat_e7: int
@@ -139,9 +139,8 @@ class GridBlock:
         gx = int(round(float(north) / (GRID_STRIDE_X * s)))
         gy = int(round(float(east) / (GRID_STRIDE_Y * s)))
         block = cls.at(ref_lat_deg, ref_lon_deg, gx, gy, s)
-        if abs(block.lat_e7 - lat_e7) <= _CORNER_TOLERANCE_E7 and abs(block.lon_e7 - lon_e7) <= _CORNER_TOLERANCE_E7:
-            return cls(int(lat_e7), int(lon_e7), s, block.ref_lat_e7, block.ref_lon_e7, gx, gy, True)
-        return cls(int(lat_e7), int(lon_e7), s, block.ref_lat_e7, block.ref_lon_e7, gx, gy, False)
+        aligned = abs(block.lat_e7 - lat_e7) <= _CORNER_TOLERANCE_E7 and abs(block.lon_e7 - lon_e7) <= _CORNER_TOLERANCE_E7
+        return cls(int(lat_e7), int(lon_e7), s, block.ref_lat_e7, block.ref_lon_e7, gx, gy, aligned)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -160,12 +159,6 @@ class GridBlock:
             return (lat0 + dlat) * 1e-7, lon * 1e-7
         return node_latlon(self.ref_lat_e7, self.ref_lon_e7, self.grid_idx_x * GRID_STRIDE_X + ix,
                            self.grid_idx_y * GRID_STRIDE_Y + iy, s)
-
-    def subgrid_latlon(self, gridbit: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The 16 points of block ``gridbit`` in TERRAIN_DATA ``data[]`` order (data[x * 4 + y], x north)."""
-        x0, y0 = gridbit_origin(gridbit)
-        k = np.arange(MAVLINK_SIZE * MAVLINK_SIZE)
-        return self.point_latlon(x0 + k // MAVLINK_SIZE, y0 + k % MAVLINK_SIZE)
 
 
 def node_latlon(ref_lat_e7: int, ref_lon_e7: int, node_x: ArrayLike, node_y: ArrayLike,
@@ -195,12 +188,6 @@ class GridPosition:
         """The grid that holds location ``i``."""
         return GridBlock.at(int(self.ref_lat_e7[i]) // _E7, int(self.ref_lon_e7[i]) // _E7,
                             int(self.node_x[i]) // GRID_STRIDE_X, int(self.node_y[i]) // GRID_STRIDE_Y, self.spacing_m)
-
-    def gridbits(self) -> NDArray[np.int64]:
-        """The block number of location's cell corner in its grid (what must be loaded first)."""
-        ix = self.node_x % GRID_STRIDE_X
-        iy = self.node_y % GRID_STRIDE_Y
-        return iy // MAVLINK_SIZE + BLOCK_MUL_Y * (ix // MAVLINK_SIZE)
 
 
 def grid_position(lat_deg: ArrayLike, lon_deg: ArrayLike, spacing_m: int) -> GridPosition:
@@ -313,6 +300,38 @@ def ridge_points(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, 
     return [RidgePoint(int(s_leg[i]), route_index.get(i), float(s_lat[i]), float(s_lon[i]), float(s_along[i]),
                        float(dem[i]), float(grid[i]), float(agl_m + c))
             for i, c in sorted(correction.items()) if i not in route_index or c > 0.0]
+
+
+@dataclass(frozen=True)
+class TerrainFramePoint:
+    """One waypoint of a terrain-frame route: WGS84 degrees, the terrain-frame altitude (m above
+    ArduPilot's grid), and where it comes from (``route point N`` or ``ridge on leg N``)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_terrain_m: float
+    source: str
+
+
+def terrain_frame_route(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, agl_m: float, spacing_m: int,
+                        threshold_m: float = 5.0, step_m: float = 5.0) -> list[TerrainFramePoint]:
+    """The route as MAV_FRAME_GLOBAL_TERRAIN_ALT waypoints for ArduPilot's grid of ``spacing_m``: its own
+    points at ``agl_m`` (raised where :func:`ridge_points` says) with the ridge points inserted, in order
+    along the route, for ``plan --frame terrain`` to write as frame 10 NAV_WAYPOINTs."""
+    lat, lon = check_lat_lon(lat_deg, lon_deg)
+    lat, lon = np.ravel(lat), np.ravel(lon)
+    extra = ridge_points(sample, lat, lon, agl_m, spacing_m, threshold_m, step_m)
+    raised = {p.route_index: p.alt_terrain_m for p in extra if p.route_index is not None}
+    inserted: dict[int, list[RidgePoint]] = {}
+    for p in extra:
+        if p.route_index is None:
+            inserted.setdefault(p.leg, []).append(p)
+    out: list[TerrainFramePoint] = []
+    for i in range(lat.size):
+        out.append(TerrainFramePoint(float(lat[i]), float(lon[i]), raised.get(i, float(agl_m)), f"route point {i + 1}"))
+        for p in sorted(inserted.get(i, []), key=lambda q: q.along_m):
+            out.append(TerrainFramePoint(p.lat_deg, p.lon_deg, p.alt_terrain_m, f"ridge on leg {i + 1}"))
+    return out
 
 
 def _densify(lat: NDArray[np.float64], lon: NDArray[np.float64], step_m: float):
