@@ -221,7 +221,9 @@ class _AutoFlight:
             speed, self.vehicle.wpnav_accel_mps2, cfg.telemetry_hold_s))
         checks = [sup.gnss_jump, sup.dem_under_vehicle, sup.dem_ahead, self._clearance, sup.battery,
                   watchdog.ground_contact, self._unless_landing(watchdog.on_ground),
-                  self._unless_landing(lambda sample: watchdog.stalled(sample, self._leg(), vertical_phase=False))]
+                  # AUTO's legs are 3-D and a steep one is flown slowly (DO_CHANGE_SPEED, WPNAV_SPEED_UP/DN):
+                  # climbing or descending along it is progress
+                  self._unless_landing(lambda sample: watchdog.stalled(sample, self._leg(), vertical_phase=True))]
         t0 = stream.start()
         while True:
             w_start = stream.wait_tick()
