@@ -8,15 +8,16 @@ latency the flight's logs measured (see :meth:`FlightRecord.latency_at`).
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from terrafollow.analysis.metrics import FlightMetrics, flight_metrics
 from terrafollow.control import ControllerParams
+from terrafollow.errors import TerrafollowError
 from terrafollow.replay.records import FlightRecord, RecordError
-from terrafollow.sim.log import COLUMN_NAMES, FlightLog
+from terrafollow.sim.log import FlightLog
 from terrafollow.sim.simulator import simulate_batch
 from terrafollow.vehicle import VehicleParams
 
@@ -30,19 +31,17 @@ def read_flight_log(path: str | Path) -> FlightLog:
     """The mission leg (``state == follow`` rows, all rows where the log has no state) of a terrafollow log."""
     path = Path(path)
     try:
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError as exc:
-        raise RecordError(f"{path}: cannot read flight log: {exc.strerror}") from None
-    if not rows or not set(COLUMN_NAMES) <= set(rows[0]):
-        raise RecordError(f"{path}: line 1: not a terrafollow flight log")
-    leg = [r for r in rows if r.get("state", "follow") == "follow"]
-    if len(leg) < 2:
+        log = FlightLog.read_csv(path)
+    except TerrafollowError as exc:
+        raise RecordError(str(exc)) from None
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        col = header.index("state") if "state" in header else None
+        leg = np.array([col is None or (row[col] if col < len(row) else "") == "follow" for row in reader], bool)
+    if leg.sum() < 2:
         raise RecordError(f"{path}: fewer than two mission-leg rows (state 'follow')")
-    try:
-        return FlightLog(**{n: np.array([float(r[n] or "nan") for r in leg]) for n in COLUMN_NAMES})
-    except ValueError:
-        raise RecordError(f"{path}: malformed numbers in the mission-leg rows") from None
+    return FlightLog(**{f.name: getattr(log, f.name)[leg] for f in fields(FlightLog)})
 
 
 def mean_ground_speed_mps(log: FlightLog) -> float:
