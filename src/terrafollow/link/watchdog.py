@@ -70,6 +70,7 @@ class ProgressWatchdog:
         self._alt_m = math.nan
         self._since_s = 0.0
         self._grace_s = 0.0
+        self._last_s = -math.inf
 
     def restart(self, route: Route, grace_s: float = 0.0) -> None:
         """Measure progress along a new route (re-targeting) from now on, allowing ``grace_s`` more
@@ -79,7 +80,11 @@ class ProgressWatchdog:
         self._grace_s = float(grace_s)
 
     def update(self, t_s: float, along_m: float, alt_m: float, vertical_phase: bool) -> float:
-        """Take one tick; returns how long the vehicle has made no progress, s."""
+        """Take one tick; returns how long the vehicle has made no progress, s. A gap between ticks
+        longer than half the bound (the loop itself stalled) is not counted against the vehicle."""
+        if t_s - self._last_s > 0.5 * self.bound_s and math.isfinite(self._last_s):
+            self._since_s = max(self._since_s, t_s)
+        self._last_s = t_s
         if not math.isfinite(self._best_m):
             self._best_m, self._alt_m, self._since_s = along_m, alt_m, t_s + self._grace_s
             self._grace_s = 0.0
