@@ -223,7 +223,7 @@ def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_positio
 
     from terrafollow.safety.preflight import check_mission
     from terrafollow.vehicle import VehicleParams
-    from terrafollow.vehicle.multicopter import max_level_speed_mps
+    from terrafollow.vehicle.aero import max_level_speed_mps
 
     home = (37.028, -3.322)  # the SITL recording mulhacen_paper_L4's home, 2506 m AMSL
     frame = LocalFrame(*home)
@@ -253,7 +253,7 @@ def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_positio
 
 def test_pilot_takeover_stops_commands_within_one_period(tmp_path, terrain, two_legs):
     from terrafollow.vehicle import VehicleParams
-    from terrafollow.vehicle.multicopter import max_level_speed_mps
+    from terrafollow.vehicle.aero import max_level_speed_mps
 
     fast = ControllerParams(target_agl_m=AGL_M, max_v_hor_mps=15.0, steering="leg")  # more than it can fly
     result, emu, log, lines = run_flight(tmp_path, terrain, two_legs, faults=Faults(pilot_mode_at_s=4.0),

@@ -28,6 +28,8 @@ CASES = {
     "mulhacen_autotuned_L11.6": (MULHACEN, ("missions", "mulhacen_mountain.kml"),
                                  dict(look_ahead_m=11.6, kp=0.59, kd=0.33)),
     "calicanto_paper_L8": ((("dem", "N39W001.hgt"),), ("missions", "calicanto_rural.kml"), dict(look_ahead_m=8.0)),
+    "calicanto_slope_paper_L8": ((("dem", "N39W001.hgt"),), ("sitl", "calicanto_slope_paper_L8", "calicanto_slope.kml"),
+                                 dict(look_ahead_m=8.0)),
 }
 
 
@@ -45,29 +47,55 @@ def replay_closed(run, vehicle=SITL):
                            read_flight_log(folder / "fly.csv"), rec)
 
 
-def assert_within_fidelity_bounds(r, stop_rel=0.1):
+def assert_within_fidelity_bounds(r):
     real, sim = r.recorded_metrics, r.simulated_metrics
     assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
     assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
     assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
-    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=stop_rel)
+    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
     assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
 
 
 @pytest.mark.shared_data
 @pytest.mark.slow
-@pytest.mark.parametrize("run", ["mulhacen_autotuned_L11.6", "calicanto_paper_L8"])
+@pytest.mark.parametrize("run", ["mulhacen_paper_L4", "mulhacen_autotuned_L11.6", "calicanto_paper_L8"])
 def test_closed_loop_reproduces_the_recorded_flights(run):
     assert_within_fidelity_bounds(replay_closed(run))
 
 
+
+
 @pytest.mark.shared_data
 @pytest.mark.slow
-def test_closed_loop_mulhacen_paper_gains():
-    """Every bound but the time in horizontal stop, which is 11 % short (208 vs 234 s; bound 10 %):
-    the stop rule fires on a threshold the PD command crosses in ~0.6 s pulses, so the count is
-    sensitive to the command latency's phase (docs/vehicle-model.md)."""
-    assert_within_fidelity_bounds(replay_closed("mulhacen_paper_L4"), stop_rel=0.15)
+def test_closed_loop_slope_flight_within_its_latency_sensitivity():
+    """The 111 s slope flight sits on the edge of a stop-go limit cycle of the paper's controller: over
+    its recorded 17-30 ms of command latency the model's time in horizontal stop jumps between 4 and
+    9 s (3.8 s recorded) and its AGL error std between -19 % and +24 % of the recording
+    (docs/vehicle-model.md). The figures that do not hinge on that edge hold at every latency of the
+    recorded range; the recorded error statistics lie inside the spread the model shows over it."""
+    from dataclasses import replace
+
+    run = "calicanto_slope_paper_L8"
+    _, rec = record(run)
+    runs = [replace_latency(run, replace(SITL, command_latency_s=float(lat)))
+            for lat in np.nanpercentile(rec.latency_s, [10, 50, 90])]
+    real = runs[0].recorded_metrics
+    for r in runs:
+        assert r.simulated_metrics.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+        assert abs(r.simulated_metrics.min_agl_m - real.min_agl_m) <= 2.0
+    for attr in ("agl_error_std_m", "agl_error_abs_p99_m"):
+        spread = [getattr(r.simulated_metrics, attr) for r in runs]
+        assert min(spread) <= getattr(real, attr) <= max(spread), attr
+
+
+def replace_latency(run, vehicle):
+    """``replay_closed`` at the vehicle's constant command latency instead of the recorded one."""
+    dems, mission, ctrl = CASES[run]
+    folder, _ = record(run)
+    params = ControllerParams(target_agl_m=40.0, max_v_hor_mps=9.0, steering="leg", **ctrl)
+    with Terrain.open([shared_file(*d) for d in dems]) as terrain:
+        return closed_loop(terrain, load_mission(shared_file(*mission)), params, vehicle,
+                           read_flight_log(folder / "fly.csv"))
 
 
 @pytest.mark.shared_data
@@ -85,15 +113,14 @@ def test_recorded_latency_is_the_telemetry_phase():
                                  "mulhacen_autotuned_L11.6"])
 def test_open_loop_drift(run):
     """The model under the autopilot's own setpoints, restarted from the recorded (desired and
-    estimated) state at each 20 s window: altitude within 1 m RMS everywhere; horizontally within
-    2 m on the Calicanto flights. Over Mulhacén the stop-go pulses of steep climbs at 2.5-3.4 km
-    leave up to 8 m (docs/vehicle-model.md): asserted at the level reached, 10 m, so it cannot
-    silently get worse."""
+    estimated) state at each 20 s window: position within 2 m and altitude within 1 m RMS in every
+    window (the fidelity issue's bounds), a few decimetres typically."""
     _, rec = record(run)
+    assert rec.up_datum == "AMSL"  # the model flies in the recorded flight's air
     d = open_loop_drift(rec, SITL)
     assert d.worst_altitude_m < 1.0
-    assert d.worst_horizontal_m < (2.0 if run.startswith("calicanto") else 10.0)
-    assert np.median(d.horizontal_rms_m) < 0.6
+    assert d.worst_horizontal_m < 2.0
+    assert np.median(d.horizontal_rms_m) < 0.3
 
 
 @pytest.mark.shared_data

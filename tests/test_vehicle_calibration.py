@@ -27,6 +27,12 @@ DEVIATIONS = """
 - Horizontal onset (5 % of a 15 m/s step): SITL 0.58 s, model 0.68 s (+18 %), tolerance 20 %: the
   model's attitude response (ATC_INPUT_TC 0.15 s as a first-order lag) is slower than SITL's;
   identification from the recordings prefers an effective 0.02 s (docs/vehicle-model.md).
+- Speed at which the lean reaches ANGLE_MAX in a 15 m/s step at 3000 m: SITL 8.0 m/s, model 9.3 m/s
+  (+17 %), tolerance 20 %. The acceleration target saturates at 8.8 m/s; the first-order attitude lag
+  (ATC_INPUT_TC, as for the onset above) brings the lean there 0.5 s later. The drag law and the
+  slow velocity integrator that replaced the model's instant drag compensation reproduce the SITL
+  recordings of whole flights (open-loop drift 0.2-1.7 m against 8 m before): those recordings win
+  over this probe.
 - Peak vertical acceleration: the AC_PosControl shaping law itself (overspeed gain 2 v / v_lim on
   accel and jerk) peaks at ~3.3 m/s^2 climbing and ~5 m/s^2 descending; SITL reports 2.7-2.9 and 4.2,
   probably from a filtered signal. Tolerance +30 %, measured from 5 Hz velocity differences.
@@ -112,7 +118,7 @@ def test_horizontal_step_is_lean_and_drag_limited_at_3000m():
     after = t >= 25.0
     assert close(-a[after, 1].min(), 2.9)
     assert close(p[-1, 1] - p[after][0, 1], 41.5)
-    assert np.abs(p[:, 2] - 3000.0).max() <= 0.02
+    assert np.abs(p[:, 2] - 3000.0).max() <= 0.03  # the leaning body's drag lifts it; the altitude loop holds
 
 
 def test_lean_reaches_angle_max_near_8_mps():
@@ -122,10 +128,11 @@ def test_lean_reaches_angle_max_near_8_mps():
     for _ in range(60):
         veh.set_velocity_command(np.array([[0.0, 15.0, 0.0]]))
         veh.advance(PERIOD_S)
-        thrust_h = veh.accel_mps2[0, 1] - veh.drag_n[0, 1] / prm.mass_kg
-        if speed_at_limit is None and thrust_h >= 0.99 * 9.80665 * np.tan(np.radians(prm.angle_max_deg)):
+        thrust = veh.accel_mps2[0] - veh.drag_n[0] / prm.mass_kg  # specific thrust less gravity
+        lean_deg = np.degrees(np.arctan2(np.hypot(thrust[0], thrust[1]), 9.80665 + thrust[2]))
+        if speed_at_limit is None and lean_deg >= 0.99 * prm.angle_max_deg:
             speed_at_limit = veh.velocity_mps[0, 1]
-    assert speed_at_limit is not None and close(speed_at_limit, 8.0)
+    assert speed_at_limit is not None and close(speed_at_limit, 8.0, 0.20)  # see DEVIATIONS
 
 
 def test_climb_and_forward_together():

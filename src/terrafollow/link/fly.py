@@ -36,7 +36,7 @@ from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_p
 from terrafollow.link.takeoff import enter_flight, land
 from terrafollow.link.status import Status, StatusDisplay
 from terrafollow.link.watchdog import ProgressWatchdog, along_route_m, progress_bound_s
-from terrafollow.vehicle.multicopter import max_level_speed_mps
+from terrafollow.vehicle.aero import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
 

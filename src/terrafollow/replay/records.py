@@ -11,7 +11,10 @@ Sources, read with pymavlink where they are MAVLink:
   telemetry clock (its boot time against the log's wall clock, lower envelope of the transport delay).
 
 Everything is put on the autopilot's clock (s since boot) and in a local east/north/up frame (m) at
-the first setpoint's position; up is the autopilot's altitude above its EKF origin/home.
+the first setpoint's position; up is AMSL: the autopilot's altitude above its EKF origin/home plus
+the origin's AMSL altitude (DataFlash POS, or GLOBAL_POSITION_INT alt - relative_alt), so that the
+model flies in the air density of the real flight (at Mulhacen's 2.5-3.5 km drag is 25 % less than
+near sea level). A log that tells neither keeps the height above home and says so (``up_datum``).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ class FlightRecord:
     the autopilot's own estimate, east/north/up; ``accel_mps2``, ``desired_velocity_mps`` and
     ``desired_position_m`` (M, 3) its position controller's desired state (from a .tlog, which does
     not carry it: zero acceleration, the estimated velocity and position). ``source``: the files it came from.
+    ``up_datum``: "AMSL", or what up is measured from when the log does not give the home's AMSL altitude.
     """
 
     cmd_t_s: Array
@@ -59,6 +63,7 @@ class FlightRecord:
     desired_position_m: Array
     telemetry_interval_s: float
     source: str
+    up_datum: str = "AMSL"
 
     def state_at(self, t_s: float) -> tuple[Array, Array, Array, Array, Array]:
         """Position, velocity, desired acceleration, velocity and position (3,) each, interpolated at ``t_s``."""
@@ -99,14 +104,17 @@ def _read_csv_table(path: Path) -> dict[str, Array]:
 
 
 _DATAFLASH_TYPES = ("GUIP", "PSCN", "PSCE", "PSCD")
+_DATAFLASH_OPTIONAL = ("POS",)  # AMSL altitude of the position estimate: the EKF origin's altitude
 
 
 def read_dataflash(path: str | Path) -> dict[str, dict[str, Array]]:
-    """The GUIP and PSC* messages of a DataFlash ``.bin`` (pymavlink) or of a folder of per-type CSVs."""
+    """The GUIP, PSC* (and POS where logged) messages of a DataFlash ``.bin`` (pymavlink) or of a
+    folder of per-type CSVs."""
     path = Path(path)
     tables: dict[str, dict[str, Array]] = {}
+    kinds = _DATAFLASH_TYPES + _DATAFLASH_OPTIONAL
     if path.is_dir():
-        for kind in _DATAFLASH_TYPES:
+        for kind in kinds:
             found = [p for p in (path / f"{kind}.csv.gz", path / f"{kind}.csv") if p.exists()]
             if found:
                 tables[kind] = _read_csv_table(found[0])
@@ -117,10 +125,10 @@ def read_dataflash(path: str | Path) -> dict[str, dict[str, Array]]:
             log = DFReader.DFReader_binary(str(path), zero_time_base=False)
         except Exception as exc:  # pymavlink raises bare exceptions on a damaged file
             raise RecordError(f"{path}: not a readable DataFlash log: {exc}") from None
-        rows: dict[str, list[dict[str, float]]] = {k: [] for k in _DATAFLASH_TYPES}
+        rows: dict[str, list[dict[str, float]]] = {k: [] for k in kinds}
         while True:
             try:
-                msg = log.recv_match(type=list(_DATAFLASH_TYPES))
+                msg = log.recv_match(type=list(kinds))
             except Exception as exc:
                 raise RecordError(f"{path}: damaged DataFlash record: {exc}") from None
             if msg is None:
@@ -138,7 +146,7 @@ def read_dataflash(path: str | Path) -> dict[str, dict[str, Array]]:
 
 
 def _telemetry(tlog: Path) -> tuple[Array, Array]:
-    """From a .tlog: GLOBAL_POSITION_INT (boot s, wall s, lat, lon, rel alt, v NED) and setpoints
+    """From a .tlog: GLOBAL_POSITION_INT (boot s, wall s, lat, lon, rel alt, v NED, AMSL alt) and setpoints
     (wall s, index of the newest telemetry before it, v ENU)."""
     from pymavlink import mavutil
 
@@ -157,7 +165,7 @@ def _telemetry(tlog: Path) -> tuple[Array, Array]:
             break
         if msg.get_type() == "GLOBAL_POSITION_INT":
             gpi.append((msg.time_boot_ms * 1e-3, msg._timestamp, msg.lat * 1e-7, msg.lon * 1e-7,
-                        msg.relative_alt * 1e-3, msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2))
+                        msg.relative_alt * 1e-3, msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2, msg.alt * 1e-3))
         elif gpi and (msg.type_mask & 0b111000) == 0:  # velocity fields in use
             sp.append((msg._timestamp, len(gpi) - 1, msg.vy, msg.vx, -msg.vz))
     if len(gpi) < 2 or not sp:
@@ -190,11 +198,17 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
             if k is not None:
                 latency = cmd_t - obs_boot[k:k + cmd_t.size] + LINK_MIN_S / 2
         t = n["TimeUS"] * 1e-6
-        pos = np.column_stack([e["PE"], n["PN"], -d["PD"]])
+        if "POS" in df:
+            origin, datum = float(np.nanmedian(df["POS"]["Alt"] - df["POS"]["RelOriginAlt"])), "AMSL"
+        elif gpi is not None:
+            origin, datum = float(np.median(gpi[:, 8] - gpi[:, 4])), "AMSL"
+        else:
+            origin, datum = 0.0, "the EKF origin (its AMSL altitude is not in the log: sea-level air density)"
+        pos = np.column_stack([e["PE"], n["PN"], origin - d["PD"]])
         vel = np.column_stack([e["VE"], n["VN"], -d["VD"]])
         acc = np.column_stack([e["DAE"], n["DAN"], -d["DAD"]])
         vel_d = np.column_stack([e["DVE"], n["DVN"], -d["DVD"]])
-        pos_d = np.column_stack([e["DPE"], n["DPN"], -d["DPD"]])
+        pos_d = np.column_stack([e["DPE"], n["DPN"], origin - d["DPD"]])
         source = f"{dataflash}" + (f" + {tlog}" if tlog else "")
     else:
         boot, wall = gpi[:, 0], gpi[:, 1]
@@ -205,7 +219,8 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
         latency = np.full(cmd_t.shape, math.nan)
         east, north = _local(gpi[:, 2], gpi[:, 3], float(gpi[0, 2]), float(gpi[0, 3]))
         t = boot
-        pos = np.column_stack([east, north, gpi[:, 4]])
+        pos = np.column_stack([east, north, gpi[:, 8]])
+        datum = "AMSL"
         vel = np.column_stack([gpi[:, 6], gpi[:, 5], -gpi[:, 7]])
         acc = np.zeros_like(vel)
         vel_d, pos_d = vel, pos
@@ -214,7 +229,7 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
     interval = float(np.median(np.diff(gpi[:, 0]))) if gpi is not None else math.nan
     return FlightRecord(cmd_t_s=cmd_t[order], cmd_enu_mps=cmd[order], latency_s=latency[order], state_t_s=t,
                         position_m=pos, velocity_mps=vel, accel_mps2=acc, desired_velocity_mps=vel_d,
-                        desired_position_m=pos_d, telemetry_interval_s=interval, source=source)
+                        desired_position_m=pos_d, telemetry_interval_s=interval, source=source, up_datum=datum)
 
 
 def _align(cmd_t: Array, obs_boot: Array) -> int | None:

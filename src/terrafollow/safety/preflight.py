@@ -59,7 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
-from terrafollow.vehicle.multicopter import max_level_speed_mps
+from terrafollow.vehicle.aero import max_level_speed_mps
 from terrafollow.vehicle.params import VehicleParams
 
 # PreflightLimits is read to build `terrafollow check --help`: the geodesy (PROJ), mission (pymavlink)

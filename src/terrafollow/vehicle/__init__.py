@@ -1,7 +1,8 @@
 """Multicopter under ArduCopter GUIDED velocity control, its sensors and its energy use."""
 
-from terrafollow.vehicle.energy import drag_force_n, electrical_power_w, hover_power_w, isa_density_kgpm3
-from terrafollow.vehicle.multicopter import Multicopter, Sensed, max_level_speed_mps
+from terrafollow.vehicle.aero import air_density_kgpm3, drag_force_n, isa_density_kgpm3, max_level_speed_mps
+from terrafollow.vehicle.energy import electrical_power_w, hover_power_w
+from terrafollow.vehicle.multicopter import Multicopter, Sensed
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
 from terrafollow.vehicle.profiles import DEFAULT_PROFILE, PROFILES, vehicle_profile
 
@@ -12,6 +13,7 @@ __all__ = [
     "Multicopter",
     "Sensed",
     "VehicleParams",
+    "air_density_kgpm3",
     "drag_force_n",
     "electrical_power_w",
     "hover_power_w",

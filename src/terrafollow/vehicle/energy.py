@@ -1,4 +1,4 @@
-"""Electrical power of a multicopter from rotor momentum theory, and the ISA air density.
+"""Electrical power of a multicopter from rotor momentum theory.
 
 Model (per vehicle, all rotors together, disc area A = n * pi * R^2):
 
@@ -18,8 +18,8 @@ Model (per vehicle, all rotors together, disc area A = n * pi * R^2):
 - Profile power P_0 (1 + 3 V^2 / U_tip^2) (Zeng eq. (12), first term) with
   P_0 = (1 / FM - kappa) * T^1.5 / sqrt(2 rho A): at hover, ideal / total rotor power = FM
   (figure of merit); rotor speed scales as sqrt(T / rho), hence the same T^1.5 / sqrt(rho) law.
-- Parasite power |D_h . v_h| of the horizontal drag (Zeng eq. (12), third term, with the vehicle's
-  drag area); vertical drag enters through the thrust T (climb: T v_c includes it). And the
+- Parasite power |D_h . v_h| of the horizontal drag (Zeng eq. (12), third term, with the drag of
+  ``terrafollow.vehicle.aero``); vertical drag enters through the thrust T (climb: T v_c includes it). And the
   horizontal kinetic power m a_h . v_h (negative while braking, but the rotor power never goes below
   the profile power).
 - Electrical power = rotor power / motor_efficiency + avionics power.
@@ -35,33 +35,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from terrafollow.vehicle.aero import drag_force_n, isa_density_kgpm3
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
 from terrafollow.vehicle.shaping import NUMPY_OPS, Ops
-
-_SEA_LEVEL_DENSITY_KGPM3 = 1.225
-_SEA_LEVEL_TEMPERATURE_K = 288.15
-_LAPSE_RATE_KPM = 0.0065
-_ISA_EXPONENT = GRAVITY_MPS2 / (287.05287 * _LAPSE_RATE_KPM) - 1.0
-
-
-def isa_density_kgpm3(alt_amsl_m: ArrayLike) -> NDArray[np.float64]:
-    """ISA troposphere air density (kg/m^3) at altitude above mean sea level (m), valid below 11 km."""
-    h = np.minimum(np.asarray(alt_amsl_m, dtype=float), 11000.0)
-    return _SEA_LEVEL_DENSITY_KGPM3 * (1.0 - _LAPSE_RATE_KPM * h / _SEA_LEVEL_TEMPERATURE_K) ** _ISA_EXPONENT
-
-
-def drag_force_n(params: VehicleParams, velocity_mps: ArrayLike, density_kgpm3: ArrayLike) -> NDArray[np.float64]:
-    """Quadratic drag (N, shape (N, 3) ENU) opposing the airspeed (m/s, (N, 3)).
-
-    Horizontal: -rho/2 CdA |v_h| v_h (the same in every direction); vertical: -rho/2 CdA_up |v_z| v_z.
-    """
-    v = np.asarray(velocity_mps, dtype=float)
-    half_rho = 0.5 * np.asarray(density_kgpm3, dtype=float)
-    speed_h = np.hypot(v[:, 0], v[:, 1])
-    out = np.empty_like(v)
-    out[:, :2] = -(half_rho * params.drag_area_m2 * speed_h)[:, None] * v[:, :2]
-    out[:, 2] = -half_rho * params.drag_area_up_m2 * v[:, 2] * np.abs(v[:, 2])
-    return out
 
 
 def hover_power_w(params: VehicleParams, alt_amsl_m: ArrayLike = 0.0) -> NDArray[np.float64]:
@@ -74,23 +50,23 @@ def electrical_power_w(params: VehicleParams, velocity_mps: ArrayLike, accel_mps
                        density_kgpm3: ArrayLike) -> NDArray[np.float64]:
     """Electrical power (W, shape (N,)) at velocity and acceleration (m/s, m/s^2, (N, 3) ENU; still air).
 
-    ``density_kgpm3`` has shape (N,) (see ``isa_density_kgpm3``). Model and sources: module docstring.
+    ``density_kgpm3`` has shape (N,) (see ``terrafollow.vehicle.aero``); the drag is taken at the
+    thrust that acceleration needs (``aero.drag_force_n``, the airframe's part). Model and sources:
+    module docstring.
     """
     v = np.asarray(velocity_mps, dtype=float)
     a = np.asarray(accel_mps2, dtype=float)
     rho = np.broadcast_to(np.asarray(density_kgpm3, dtype=float), v.shape[:1])
-    return np.asarray(power_components_w(NUMPY_OPS, params, v[:, 0], v[:, 1], v[:, 2], a[:, 0], a[:, 1], a[:, 2], rho),
-                      dtype=float)
+    d = drag_force_n(params, v, rho, a, rotor=False)
+    return np.asarray(power_components_w(NUMPY_OPS, params, v[:, 0], v[:, 1], v[:, 2], a[:, 0], a[:, 1], a[:, 2], rho,
+                                         d[:, 0], d[:, 1], d[:, 2]), dtype=float)
 
 
 def power_components_w(o: Ops, params: VehicleParams, vx: Any, vy: Any, vz: Any, ax: Any, ay: Any, az: Any,
-                       rho: Any) -> Any:
-    """``electrical_power_w`` on components (arrays (N,) with ``NUMPY_OPS``, floats with ``SCALAR_OPS``)."""
+                       rho: Any, dx: Any, dy: Any, dz: Any) -> Any:
+    """``electrical_power_w`` on components (arrays (N,) with ``NUMPY_OPS``, floats with ``SCALAR_OPS``),
+    given the airframe's drag force ``d`` (N)."""
     m = params.mass_kg
-    half_rho = 0.5 * rho
-    k_h = -half_rho * params.drag_area_m2 * o.sqrt(vx * vx + vy * vy)
-    dx, dy = k_h * vx, k_h * vy
-    dz = -half_rho * params.drag_area_up_m2 * vz * abs(vz)
     fx, fy, fz = m * ax - dx, m * ay - dy, m * (az + GRAVITY_MPS2) - dz
     thrust = o.sqrt(fx * fx + fy * fy + fz * fz)
     disc_area = params.rotor_count * math.pi * params.rotor_radius_m ** 2

@@ -23,11 +23,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from terrafollow.vehicle.energy import (
-    _ISA_EXPONENT,
-    _LAPSE_RATE_KPM,
-    _SEA_LEVEL_DENSITY_KGPM3,
-    _SEA_LEVEL_TEMPERATURE_K,
+from terrafollow.vehicle.aero import (
+    GAS_CONSTANT_JPKGK,
+    LAPSE_RATE_KPM,
+    MIN_COURSE_SPEED_MPS,
+    PRESSURE_EXPONENT,
+    SEA_LEVEL_DENSITY_KGPM3,
+    SEA_LEVEL_PRESSURE_PA,
+    SEA_LEVEL_TEMPERATURE_K,
 )
 from terrafollow.vehicle.layout import *  # noqa: F403  (state rows and parameter entries, named in the kernels)
 
@@ -93,13 +96,41 @@ def _shape_vel_accel_xy(cmd_x, cmd_y, vx, vy, ax, ay, accel_max, jerk_max, dt):
 
 
 @njit(cache=True)
-def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho):
-    """One vehicle's electrical power (W): ``energy.power_components_w`` on floats."""
+def drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, rotor):
+    """``aero.drag_accel_mps2`` on floats."""
+    g = prm[P_G]
+    tn = math.sqrt(ux * ux + uy * uy + g * g)
+    zx, zy, zz = ux / tn, uy / tn, g / tn
+    sh = math.sqrt(vx * vx + vy * vy)
+    if sh > MIN_COURSE_SPEED_MPS:
+        inv = 1.0 / sh
+        hx, hy = vx * inv, vy * inv
+    else:
+        hx, hy = 1.0, 0.0
+    d = hx * zx + hy * zy
+    bx, by, bz = hx - d * zx, hy - d * zy, -d * zz
+    bn = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / bn, by / bn, bz / bn
+    yx, yy, yz = zy * bz - zz * by, zz * bx - zx * bz, zx * by - zy * bx
+    vbx = vx * bx + vy * by + vz * bz
+    vby = vx * yx + vy * yy + vz * yz
+    vbz = vx * zx + vy * zy + vz * zz
+    cq = -0.5 * rho / prm[P_MASS]
+    fx, fy = cq * prm[P_CDA] * abs(vbx) * vbx, cq * prm[P_CDA] * abs(vby) * vby
+    fz = cq * prm[P_CDA_UP] * abs(vbz) * vbz
+    if not rotor:
+        return fx * bx + fy * yx + fz * zx, fx * by + fy * yy + fz * zy, fx * bz + fy * yz + fz * zz
+    thrust_g = abs(1.0 + uz / g) * math.sqrt(1.0 + (ux * ux + uy * uy) / (g * g))
+    lin = -prm[P_ROTOR_DRAG] * math.sqrt(rho / SEA_LEVEL_DENSITY_KGPM3 * thrust_g)
+    return (fx * bx + fy * yx + fz * zx + lin * vx,
+            fx * by + fy * yy + fz * zy + lin * vy,
+            fx * bz + fy * yz + fz * zz + lin * vz)
+
+
+@njit(cache=True)
+def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho, dx, dy, dz):
+    """One vehicle's electrical power (W) with airframe drag ``d`` (N): ``energy.power_components_w`` on floats."""
     m = prm[P_MASS]
-    half_rho = 0.5 * rho
-    k_h = -half_rho * prm[P_CDA] * math.sqrt(vx * vx + vy * vy)
-    dx, dy = k_h * vx, k_h * vy
-    dz = -half_rho * prm[P_CDA_UP] * vz * abs(vz)
     fx, fy, fz = m * ax - dx, m * ay - dy, m * (az + prm[P_G]) - dz
     thrust = math.sqrt(fx * fx + fy * fy + fz * fz)
     v_hover = math.sqrt(thrust / (2.0 * prm[P_DISC] * rho))
@@ -125,10 +156,12 @@ def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho):
 
 
 @njit(cache=True)
-def isa_density_kgpm3(alt_amsl_m):
-    """``energy.isa_density_kgpm3`` on one float."""
+def air_density_kgpm3(alt_amsl_m, temperature_k):
+    """``aero.air_density_kgpm3`` on one float; ``temperature_k`` NaN for the ISA temperature."""
     h = min(alt_amsl_m, 11000.0)
-    return _SEA_LEVEL_DENSITY_KGPM3 * (1.0 - _LAPSE_RATE_KPM * h / _SEA_LEVEL_TEMPERATURE_K) ** _ISA_EXPONENT
+    theta = 1.0 - LAPSE_RATE_KPM * h / SEA_LEVEL_TEMPERATURE_K
+    temperature = SEA_LEVEL_TEMPERATURE_K * theta if math.isnan(temperature_k) else temperature_k
+    return SEA_LEVEL_PRESSURE_PA * theta ** PRESSURE_EXPONENT / (GAS_CONSTANT_JPKGK * temperature)
 
 
 @njit(cache=True)
@@ -148,11 +181,11 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
     pdx, pdy, pdz, vdx, vdy, vdz = x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i]
     adx, ady, adz = x[ADX, i], x[ADY, i], x[ADZ, i]
     lx, ly = x[LIMX, i], x[LIMY, i]
-    rho = isa_density_kgpm3(x[PZ, i])  # the air density of the altitude at the start of the interval
+    ivx, ivy = x[IVX, i], x[IVY, i]
+    rho = air_density_kgpm3(x[PZ, i], prm[P_AIR_TEMP_K])  # the air density of the altitude at the start of the interval
     alt_est = x[ALT_EST, i]
     kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
-    kd_h0 = -0.5 * prm[P_CDA] / prm[P_MASS] * rho
-    kd_z = -0.5 * prm[P_CDA_UP] / prm[P_MASS] * rho
+    ki, imax = prm[P_VELXY_I], prm[P_VELXY_IMAX]
     for k in range(steps):
         dt = hs[k]
         j = take[k]
@@ -184,10 +217,15 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
         adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, prm[P_MAX_DECEL_Z]), amax, prm[P_JERK_Z] * gain, dt)
         adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, prm[P_ACCEL_XY], prm[P_JERK_XY], dt)
 
-        kd_h = kd_h0 * math.sqrt(vx * vx + vy * vy)
-        gx, gy, gz = kd_h * vx, kd_h * vy, kd_z * vz * abs(vz)
-        ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
-        ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
+        gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, True)
+        erx, ery = vdx + kxy * (pdx - px) - vx, vdy + kxy * (pdy - py) - vy
+        if not ((ivx * lx + ivy * ly) > 0 and (erx * lx + ery * ly) > 0):
+            ivx, ivy = ivx + ki * erx * dt, ivy + ki * ery * dt
+        i_len = math.sqrt(ivx * ivx + ivy * ivy)
+        if i_len > imax:
+            ivx, ivy = ivx * (imax / i_len), ivy * (imax / i_len)
+        ucx = adx + kvh * erx + ivx
+        ucy = ady + kvh * ery + ivy
         atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
         h_max = prm[P_G] * prm[P_TAN_MAX]  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
         h_len = math.sqrt(ucx * ucx + ucy * ucy)
@@ -226,7 +264,10 @@ def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, 
     x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i] = pdx, pdy, pdz, vdx, vdy, vdz
     x[ADX, i], x[ADY, i], x[ADZ, i], x[LIMX, i], x[LIMY, i] = adx, ady, adz, lx, ly
     x[CX, i], x[CY, i], x[CZ, i], x[RHO, i], x[ALT_EST, i] = cx, cy, cz, rho, alt_est
-    power = electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho)
+    x[IVX, i], x[IVY, i] = ivx, ivy
+    gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, False)
+    m = prm[P_MASS]
+    power = electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho, m * gx, m * gy, m * gz)
     x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
     x[POWER, i] = power
 

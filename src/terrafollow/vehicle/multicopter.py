@@ -9,14 +9,14 @@ Each physics step (``VehicleParams.physics_dt_s``) does what AC_PosControl does 
 3. The desired acceleration is shaped towards the command: vertical ``shape_vel_accel`` with the
    overspeed gain, horizontal ``shape_vel_accel_xy`` (see ``terrafollow.vehicle.shaping``).
 4. Tracking: acceleration target = desired accel + PSC_VEL*_P (desired vel + PSC_POS*_P pos
-   error - vel). Horizontally plus drag compensation (the converged velocity integrators), limited
-   to g tan(ANGLE_MAX) as AC_PosControl does, then a first-order lag (ATC_INPUT_TC); the lean is
+   error - vel). Horizontally plus the velocity integrator (PSC_VELXY_I, which learns the drag),
+   limited to g tan(ANGLE_MAX) as AC_PosControl does, then a first-order lag (ATC_INPUT_TC); the lean is
    atan(a / g), so a climbing thrust realises more of it, (g + a_z) / g. Vertically through
    ArduCopter's acceleration PI around the hover throttle (PSC_ACCZ_P/I, MOT_THST_HOVER) with the
    motor lag, solved exactly over each step: only part of a change in the target is answered at
    once, the integrator brings the rest (and cancels vertical drag).
-5. Rigid-body integration with quadratic drag (horizontal |v_h| v_h, vertical |v_z| v_z) at the
-   ISA density of the altitude,
+5. Rigid-body integration with SITL's drag law in the body frame (``terrafollow.vehicle.aero``) at
+   the air density of the altitude,
    electrical power (``terrafollow.vehicle.energy``) and energy, and the altitude estimate
    (delayed and low-passed true altitude, see ``VehicleParams``).
 
@@ -39,7 +39,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.errors import ConfigurationError
 from terrafollow.vehicle import layout
-from terrafollow.vehicle.energy import drag_force_n, isa_density_kgpm3, power_components_w
+from terrafollow.vehicle.aero import air_density_kgpm3, drag_accel_mps2
+from terrafollow.vehicle.energy import power_components_w
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
 from terrafollow.vehicle.shaping import (
     MAX_DECEL_Z_MPS2,
@@ -52,16 +53,6 @@ from terrafollow.vehicle.shaping import (
 )
 
 Array = NDArray[np.float64]
-
-
-def max_level_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike) -> Array:
-    """Lean-limited top speed in level flight (m/s) at an ISA altitude (m AMSL).
-
-    Drag at full lean balances the horizontal thrust: rho/2 CdA v^2 = m g tan(ANGLE_MAX).
-    """
-    rho = isa_density_kgpm3(alt_amsl_m)
-    force_n = params.mass_kg * GRAVITY_MPS2 * math.tan(math.radians(params.angle_max_deg))
-    return np.sqrt(2.0 * force_n / (rho * params.drag_area_m2))
 
 
 @dataclass(frozen=True)
@@ -114,18 +105,23 @@ class ReferenceMulticopter:
         s: dict[str, Any] = {name: zero for name in self._STATE}
         s["px"], s["py"], s["pz"] = conv(p[:, 0]), conv(p[:, 1]), conv(p[:, 2])
         s["pdx"], s["pdy"], s["pdz"] = conv(pd0[:, 0]), conv(pd0[:, 1]), conv(pd0[:, 2])
-        rho = isa_density_kgpm3(p[:, 2])
-        thrust = a0 - drag_force_n(params, v0, rho) / params.mass_kg
+        rho = air_density_kgpm3(p[:, 2], params.air_temperature_c)
+        thrust = a0.copy()  # the thrust that holds the acceleration against the drag at that attitude
+        for _ in range(3):
+            drag = np.column_stack(drag_accel_mps2(NUMPY_OPS, params, v0[:, 0], v0[:, 1], v0[:, 2],
+                                                   thrust[:, 0], thrust[:, 1], thrust[:, 2], rho))
+            thrust = a0 - drag
         for i, axis in enumerate("xyz"):  # a vehicle already moving: its last command was that velocity
             s[f"v{axis}"] = conv(v0[:, i])
             s[f"vd{axis}"] = s[f"c{axis}"] = conv(vd0[:, i])
             s[f"a{axis}"] = s[f"ad{axis}"] = conv(a0[:, i])
             s[f"u{axis}"] = conv(thrust[:, i])
         s["jz"] = s["uz"]
+        s["ivx"], s["ivy"] = s["ux"] - s["adx"], s["uy"] - s["ady"]  # the integrators hold the drag
         s["alt_est"] = s["pz"]
         s["rho"] = conv(rho)
-        s["power"] = power_components_w(self._o, params, zero, zero, zero, zero, zero, zero, s["rho"])
         self._s = s
+        s["power"] = self._power()
         self._conv = conv
         self._any_lim = False
         self._t = 0.0
@@ -163,7 +159,7 @@ class ReferenceMulticopter:
             raise ConfigurationError(f"advance duration must be finite and >= 0 s, got {duration_s!r}")
         dt = self.params.physics_dt_s
         s = self._s
-        s["rho"] = self._conv(isa_density_kgpm3(np.atleast_1d(s["pz"])))
+        s["rho"] = self._conv(air_density_kgpm3(np.atleast_1d(s["pz"]), self.params.air_temperature_c))
         t_end = self._t + duration_s
         while self._t < t_end - 1e-9:
             h = min(dt, t_end - self._t)
@@ -174,7 +170,7 @@ class ReferenceMulticopter:
             self._step(h)
         # power once per advance (trapezoid over the interval): it varies slowly against 200 ms,
         # and it is a quarter of the cost of a physics step
-        power = power_components_w(self._o, self.params, s["vx"], s["vy"], s["vz"], s["ax"], s["ay"], s["az"], s["rho"])
+        power = self._power()
         s["energy"] = s["energy"] + 0.5 * (s["power"] + power) * duration_s
         s["power"] = power
 
@@ -194,6 +190,15 @@ class ReferenceMulticopter:
             self._alpha_cache.clear()
         self._alpha_cache[dt] = out
         return out
+
+    def _power(self) -> Any:
+        """Electrical power now (W): at the velocity, acceleration and airframe drag of the current state."""
+        s, prm = self._s, self.params
+        gx, gy, gz = drag_accel_mps2(self._o, prm, s["vx"], s["vy"], s["vz"], s["ux"], s["uy"], s["uz"], s["rho"],
+                                     rotor=False)
+        m = prm.mass_kg
+        return power_components_w(self._o, prm, s["vx"], s["vy"], s["vz"], s["ax"], s["ay"], s["az"], s["rho"],
+                                  m * gx, m * gy, m * gz)
 
     def _step(self, dt: float) -> None:
         prm, o, s = self.params, self._o, self._s
@@ -232,14 +237,19 @@ class ReferenceMulticopter:
         adx, ady = shape_vel_accel_xy(o, cx, cy, vdx, vdy, adx, ady, prm.wpnav_accel_mps2, prm.psc_jerk_xy_mps3, dt)
 
         # 4. tracking, drag compensation, lean limit, actuator lag
-        rho = s["rho"]
-        kd_h = -0.5 * prm.drag_area_m2 / prm.mass_kg * rho
-        kd_z = -0.5 * prm.drag_area_up_m2 / prm.mass_kg * rho
-        kd_h = kd_h * o.sqrt(vx * vx + vy * vy)
-        gx, gy, gz = kd_h * vx, kd_h * vy, kd_z * vz * abs(vz)
+        gx, gy, gz = drag_accel_mps2(o, prm, vx, vy, vz, s["ux"], s["uy"], s["uz"], s["rho"])
         kvh, kvz = prm.psc_velxy_p, prm.psc_velz_p
-        ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
-        ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
+        erx, ery = vdx + kxy * (pdx - px) - vx, vdy + kxy * (pdy - py) - vy
+        ivx, ivy = s["ivx"] + prm.psc_velxy_i * erx * dt, s["ivy"] + prm.psc_velxy_i * ery * dt
+        if self._any_lim:  # AC_PID_2D: the integrator does not grow along the lean-limited direction
+            lx, ly = s["limx"], s["limy"]
+            hold = ((s["ivx"] * lx + s["ivy"] * ly) > 0) & ((erx * lx + ery * ly) > 0)
+            ivx, ivy = o.where(hold, s["ivx"], ivx), o.where(hold, s["ivy"], ivy)
+        i_len = o.sqrt(ivx * ivx + ivy * ivy)
+        i_scale = o.where(i_len > prm.psc_velxy_imax_mps2, prm.psc_velxy_imax_mps2 / o.maximum(i_len, 1e-12), 1.0)
+        ivx, ivy = ivx * i_scale, ivy * i_scale
+        ucx = adx + kvh * erx + ivx
+        ucy = ady + kvh * ery + ivy
         atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
         h_max = GRAVITY_MPS2 * self._tan_max  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
         h_len = o.sqrt(ucx * ucx + ucy * ucy)
@@ -269,7 +279,7 @@ class ReferenceMulticopter:
         vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
         self._t += dt
         self._hist.append((self._t, pz))
-        s.update(px=px, py=py, pz=pz, vx=vx, vy=vy, vz=vz, ax=ax, ay=ay, az=az, ux=ux, uy=uy, uz=uz,
+        s.update(px=px, py=py, pz=pz, vx=vx, vy=vy, vz=vz, ax=ax, ay=ay, az=az, ux=ux, uy=uy, uz=uz, ivx=ivx, ivy=ivy,
                  pdx=pdx, pdy=pdy, pdz=pdz, vdx=vdx, vdy=vdy, vdz=vdz, adx=adx, ady=ady, adz=adz)
         s["alt_est"] = s["alt_est"] + a_alt * (self._delayed_alt() - s["alt_est"])
 
@@ -314,8 +324,9 @@ class ReferenceMulticopter:
 
     @property
     def drag_n(self) -> Array:
-        """Aerodynamic drag force (N, 3) in still air at the current velocity, N."""
-        return drag_force_n(self.params, self.velocity_mps, self._vec("rho"))
+        """Aerodynamic drag force (N, 3) in still air at the current velocity and attitude, N."""
+        c = self._vec("vx", "vy", "vz", "ux", "uy", "uz", "rho").T
+        return self.params.mass_kg * np.column_stack(drag_accel_mps2(NUMPY_OPS, self.params, *c))
 
     @property
     def power_w(self) -> Array:
@@ -427,7 +438,8 @@ def _kernel_params(params: VehicleParams, tan_max: float, accz: tuple[float, flo
     """The kernel's parameter array (``layout.PARAMS`` order)."""
     derived = {"tan_angle_max": tan_max, "accz_k": accz[0], "accz_i": accz[1],
                "disc_area_m2": params.rotor_count * math.pi * params.rotor_radius_m ** 2,
-               "gravity_mps2": GRAVITY_MPS2, "max_decel_z_mps2": MAX_DECEL_Z_MPS2, "overspeed_gain_z": OVERSPEED_GAIN_Z}
+               "gravity_mps2": GRAVITY_MPS2, "max_decel_z_mps2": MAX_DECEL_Z_MPS2, "overspeed_gain_z": OVERSPEED_GAIN_Z,
+               "air_temperature_k": (math.nan if params.air_temperature_c is None else params.air_temperature_c + 273.15)}
     return np.array([derived[k] if k in derived else getattr(params, k) for k in layout.PARAMS], dtype=float)
 
 

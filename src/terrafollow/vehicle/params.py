@@ -15,7 +15,8 @@ from terrafollow.errors import ConfigurationError
 GRAVITY_MPS2 = 9.80665
 
 _MAY_BE_ZERO = frozenset({"gnss_noise_m", "gnss_noise_tc_s", "baro_noise_m", "psc_accz_p", "psc_accz_i", "sensing_delay_s", "sensing_lag_s", "command_latency_s",
-                          "avionics_power_w", "thrust_time_constant_s", "atc_input_tc_s", "drag_area_up_m2"})
+                          "avionics_power_w", "thrust_time_constant_s", "atc_input_tc_s", "drag_area_up_m2",
+                          "rotor_drag_per_s", "psc_velxy_i"})
 
 
 @dataclass(frozen=True)
@@ -34,8 +35,11 @@ class VehicleParams:
     - ``angle_max_deg`` [ANGLE_MAX 3000 cdeg]: lean-angle limit; with drag it sets the top speed.
     - ``guid_timeout_s`` [GUID_TIMEOUT 3 s]: without a new command for this long the vehicle brakes.
     - ``psc_posxy_p``, ``psc_velxy_p``, ``psc_posz_p``, ``psc_velz_p`` [PSC_POSXY_P 1, PSC_VELXY_P 2,
-      PSC_POSZ_P 1, PSC_VELZ_P 5]: tracking gains of the position controller (1/s). The horizontal
-      velocity integrators are modelled as converged: they cancel drag exactly.
+      PSC_POSZ_P 1, PSC_VELZ_P 5]: tracking gains of the position controller (1/s).
+    - ``psc_velxy_i`` [PSC_VELXY_I 1.0 /s] and ``psc_velxy_imax_mps2`` [PSC_VELXY_IMAX 1000 cm/s/s]: the
+      horizontal velocity integrator, which is what cancels drag. It is slow: over Mulhacen's
+      stop-go climbs the drag swings between 2.0 and 3.4 m/s^2 every 2.7 s while the recorded
+      integrator holds 2.7 m/s^2; not grown along a lean-limited direction (AC_PID_2D's limit).
     - ``atc_input_tc_s`` [ATC_INPUT_TC 0.15 s]: attitude (hence horizontal thrust) response time
       constant, a first-order lag.
     - ``psc_accz_p``, ``psc_accz_i`` [PSC_ACCZ_P 0.5, PSC_ACCZ_I 1.0] and ``mot_thst_hover``
@@ -57,12 +61,16 @@ class VehicleParams:
 
     Airframe:
 
-    - ``mass_kg``; ``drag_area_m2`` (C_d * A, horizontal) and ``drag_area_up_m2`` (vertical):
-      quadratic drag, horizontal D = rho/2 CdA |v_h| v_h (direction-independent), vertical
-      D = rho/2 CdA_up |v_z| v_z. The horizontal figure (0.278 m^2) is fitted
-      to the SITL lean-limited top speed (9.96 m/s near 150 m AMSL, 11.6 m/s at 3000 m) and
-      includes rotor H-force, hence larger than the fuselage alone. The vertical one (0.1 m^2) is
-      an assumption (no SITL figure constrains it).
+    - ``mass_kg``; ``drag_area_m2`` (C_d * A forward and sideways), ``drag_area_up_m2`` (along the
+      thrust) and ``rotor_drag_per_s`` (momentum drag at hover thrust in sea-level air): the drag law
+      of ArduPilot's SITL frame model in the body frame (``terrafollow.vehicle.aero``). Defaults:
+      SITL's default frame (SIM_Frame.h: 3 kg, refSpd 15.08 m/s at refAngle 45 deg, refAlt 593 m at
+      refTempC 25, mdrag_coef 0.2, disc_area 0.385 m^2) turned into these figures as SIM_Frame's
+      ``init`` does: CdA 0.184 m^2 on every axis, and 0.2 sqrt(m g rho_0 A) / m = 0.248 /s.
+      The recorded drag of the SITL flights (from lean, climb and acceleration) matches it within
+      10 % from 1.5 to 9.5 m/s.
+    - ``air_temperature_c``: None, the ISA temperature of the altitude; a number, that temperature at
+      every altitude with the ISA pressure (SITL's frame model: 25 deg C). Density sets drag and power.
 
     Energy (see ``terrafollow.vehicle.energy``): ``rotor_count``, ``rotor_radius_m``,
     ``figure_of_merit`` (hover ideal/actual rotor power), ``induced_power_factor`` (kappa),
@@ -95,14 +103,18 @@ class VehicleParams:
     psc_velxy_p: float = 2.0
     psc_posz_p: float = 1.0
     psc_velz_p: float = 5.0
+    psc_velxy_i: float = 1.0
+    psc_velxy_imax_mps2: float = 10.0
     atc_input_tc_s: float = 0.15
     psc_accz_p: float = 0.5
     psc_accz_i: float = 1.0
     mot_thst_hover: float = 0.39
     thrust_time_constant_s: float = 0.05
     mass_kg: float = 3.0
-    drag_area_m2: float = 0.278
-    drag_area_up_m2: float = 0.1
+    drag_area_m2: float = 0.184
+    drag_area_up_m2: float = 0.184
+    rotor_drag_per_s: float = 0.248
+    air_temperature_c: float | None = None
     rotor_count: int = 4
     rotor_radius_m: float = 0.127
     figure_of_merit: float = 0.65
@@ -136,6 +148,11 @@ class VehicleParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "air_temperature_c":
+                if value is not None and not (math.isfinite(value) and -60.0 <= value <= 60.0):
+                    raise ConfigurationError(f"VehicleParams.air_temperature_c must be None or in [-60, 60] deg C, "
+                                             f"got {value!r}")
+                continue
             if not math.isfinite(value):
                 raise ConfigurationError(f"VehicleParams.{f.name} must be finite, got {value!r}")
             non_negative = f.name in _MAY_BE_ZERO

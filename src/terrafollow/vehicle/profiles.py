@@ -3,7 +3,7 @@
 ``arducopter-sitl`` reproduces the shared recordings of ``terrafollow fly`` against ArduCopter 4.7
 SITL (``terrafollow replay``; docs/vehicle-model.md): SITL's barometer is noise-free and the
 altitude and position the autopilot reports are its simulator's true state, so no sensor noise,
-delay or lag. ``arducopter`` (the default) is the same airframe and autopilot with a real vehicle's
+delay or lag; its frame model's air is at 25 deg C at every altitude. ``arducopter`` (the default) is the same airframe and autopilot with a real vehicle's
 sensors: an altitude estimate with 0.1 m of error wandering over ~1 s that trails climbs by 0.1 s,
 and 0.3 m of GNSS position error wandering over ~5 s. Those sensor figures are typical values, not
 measured here (no real-vehicle recording is shared): fit your own with ``terrafollow tune identify``.
@@ -23,7 +23,7 @@ DEFAULT_PROFILE = "arducopter"
 PROFILES: dict[str, VehicleParams] = {
     "arducopter": VehicleParams(),
     "arducopter-sitl": replace(VehicleParams(), gnss_noise_m=0.0, baro_noise_m=0.0, sensing_delay_s=0.0,
-                               sensing_lag_s=0.0),
+                               sensing_lag_s=0.0, air_temperature_c=25.0),
 }
 
 

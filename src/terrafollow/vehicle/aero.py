@@ -1,0 +1,132 @@
+"""Air density and the airframe's drag, written per component for the two numeric backends of ``shaping``.
+
+Drag is what ArduPilot's own multicopter simulator (SITL ``SIM_Frame::calculate_forces``) applies,
+and what the shared SITL recordings show (docs/vehicle-model.md): along each body axis i
+
+    D_i = -(rho/2 CdA_i |v_i| v_i + m k sqrt((rho / rho_0) (T / m g)) v_i),
+
+v the airspeed in the body frame (x forward along the course, z along the thrust), CdA_i the
+quadratic drag area (``drag_area_m2`` forward and sideways, ``drag_area_up_m2`` along the thrust)
+and k (``rotor_drag_per_s``) the rotors' momentum drag, linear in airspeed, growing with the air mass
+the rotors move (sqrt(rho T)). At cruise it is half of the drag: the drag of a multicopter is far from
+quadratic (SITL at 2.5 km: 0.42 m/s^2 at 1.5 m/s, 3.6 m/s^2 at 8.5 m/s). The body frame matters when
+the vehicle leans: pitched forward 25 degrees while descending at 4.5 m/s, its forward airspeed is
+only 5 of its 7.5 m/s and the rest blows through the rotors.
+
+The attitude is the one AC_PosControl commands, thrust along (a_x, a_y, g) (lean atan(a_h / g)),
+and the heading follows the course (ArduCopter's GUIDED yaw: the SITL recordings' yaw is within
+1 degree of the course): the model has no attitude state of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
+from terrafollow.vehicle.shaping import Ops
+
+SEA_LEVEL_DENSITY_KGPM3 = 1.225
+SEA_LEVEL_TEMPERATURE_K = 288.15
+LAPSE_RATE_KPM = 0.0065
+GAS_CONSTANT_JPKGK = 287.05287
+SEA_LEVEL_PRESSURE_PA = SEA_LEVEL_DENSITY_KGPM3 * GAS_CONSTANT_JPKGK * SEA_LEVEL_TEMPERATURE_K  # 101325 Pa
+PRESSURE_EXPONENT = GRAVITY_MPS2 / (GAS_CONSTANT_JPKGK * LAPSE_RATE_KPM)
+MIN_COURSE_SPEED_MPS = 0.3
+"""Below this horizontal speed the heading is taken as east (the drag is then nearly isotropic)."""
+
+
+def isa_density_kgpm3(alt_amsl_m: ArrayLike) -> NDArray[np.float64]:
+    """ISA troposphere air density (kg/m^3) at altitude above mean sea level (m), valid below 11 km."""
+    return air_density_kgpm3(alt_amsl_m, None)
+
+
+def air_density_kgpm3(alt_amsl_m: ArrayLike, temperature_c: float | None) -> NDArray[np.float64]:
+    """Air density (kg/m^3): the ISA pressure of the altitude (m AMSL, below 11 km) at the ISA
+    temperature (``temperature_c`` None) or at one temperature (deg C) at every altitude, as SITL's
+    frame model has it (its ``refTempC``, 25 deg C)."""
+    h = np.minimum(np.asarray(alt_amsl_m, dtype=float), 11000.0)
+    theta = 1.0 - LAPSE_RATE_KPM * h / SEA_LEVEL_TEMPERATURE_K
+    pressure = SEA_LEVEL_PRESSURE_PA * theta ** PRESSURE_EXPONENT
+    temperature = SEA_LEVEL_TEMPERATURE_K * theta if temperature_c is None else temperature_c + 273.15
+    return pressure / (GAS_CONSTANT_JPKGK * temperature)
+
+
+def drag_accel_mps2(o: Ops, params: VehicleParams, vx: Any, vy: Any, vz: Any, ux: Any, uy: Any, uz: Any,
+                    rho: Any, rotor: bool = True) -> tuple[Any, Any, Any]:
+    """Drag acceleration (m/s^2, east/north/up) at airspeed ``v`` (m/s) and thrust acceleration ``u``
+    (m/s^2: horizontal as commanded to the attitude, vertical excess over g), density ``rho``;
+    ``rotor`` False: the airframe's quadratic drag alone (the parasite drag of the power model, whose
+    rotor terms already pay for the rotors' own drag). Components are arrays (N,) with ``NUMPY_OPS``
+    or floats with ``SCALAR_OPS``."""
+    g = GRAVITY_MPS2
+    # body z: the thrust axis; body x: the course, square to it; body y completes the frame
+    tn = o.sqrt(ux * ux + uy * uy + g * g)
+    zx, zy, zz = ux / tn, uy / tn, g / tn
+    sh = o.sqrt(vx * vx + vy * vy)
+    moving = sh > MIN_COURSE_SPEED_MPS
+    inv = 1.0 / o.maximum(sh, MIN_COURSE_SPEED_MPS)
+    hx, hy = o.where(moving, vx * inv, 1.0), o.where(moving, vy * inv, 0.0)
+    d = hx * zx + hy * zy
+    bx, by, bz = hx - d * zx, hy - d * zy, -d * zz
+    bn = o.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / bn, by / bn, bz / bn
+    yx, yy, yz = zy * bz - zz * by, zz * bx - zx * bz, zx * by - zy * bx
+    vbx = vx * bx + vy * by + vz * bz
+    vby = vx * yx + vy * yy + vz * yz
+    vbz = vx * zx + vy * zy + vz * zz
+    cq = -0.5 * rho / params.mass_kg
+    fx, fy = cq * params.drag_area_m2 * abs(vbx) * vbx, cq * params.drag_area_m2 * abs(vby) * vby
+    fz = cq * params.drag_area_up_m2 * abs(vbz) * vbz
+    if not rotor:
+        return fx * bx + fy * yx + fz * zx, fx * by + fy * yy + fz * zy, fx * bz + fy * yz + fz * zz
+    thrust_g = abs(1.0 + uz / g) * o.sqrt(1.0 + (ux * ux + uy * uy) / (g * g))
+    lin = -params.rotor_drag_per_s * o.sqrt(rho / SEA_LEVEL_DENSITY_KGPM3 * thrust_g)
+    return (fx * bx + fy * yx + fz * zx + lin * vx,
+            fx * by + fy * yy + fz * zy + lin * vy,
+            fx * bz + fy * yz + fz * zz + lin * vz)
+
+
+def drag_force_n(params: VehicleParams, velocity_mps: ArrayLike, density_kgpm3: ArrayLike,
+                 thrust_accel_mps2: ArrayLike | None = None, rotor: bool = True) -> NDArray[np.float64]:
+    """Drag force (N, shape (N, 3) ENU) at airspeed (m/s, (N, 3)) and density (kg/m^3, (N,)); the
+    attitude from ``thrust_accel_mps2`` (N, 3), level hover thrust if None; ``rotor`` as in
+    ``drag_accel_mps2``."""
+    from terrafollow.vehicle.shaping import NUMPY_OPS
+
+    v = np.atleast_2d(np.asarray(velocity_mps, dtype=float))
+    u = np.zeros_like(v) if thrust_accel_mps2 is None else np.atleast_2d(np.asarray(thrust_accel_mps2, dtype=float))
+    rho = np.broadcast_to(np.asarray(density_kgpm3, dtype=float), v.shape[:1])
+    gx, gy, gz = drag_accel_mps2(NUMPY_OPS, params, v[:, 0], v[:, 1], v[:, 2], u[:, 0], u[:, 1], u[:, 2], rho, rotor)
+    return params.mass_kg * np.column_stack([gx, gy, gz])
+
+
+def level_flight_excess_mps2(params: VehicleParams, speed_mps: ArrayLike, lean_rad: float,
+                             density_kgpm3: ArrayLike) -> NDArray[np.float64]:
+    """Horizontal thrust minus drag (m/s^2) in level flight at ``speed_mps`` leaning ``lean_rad``
+    forward: thrust holds the weight less the lift the leaning body's drag gives."""
+    v = np.asarray(speed_mps, dtype=float)
+    rho = np.asarray(density_kgpm3, dtype=float)
+    c, s = math.cos(lean_rad), math.sin(lean_rad)
+    fwd = 0.5 * rho / params.mass_kg * params.drag_area_m2 * (v * c) ** 2  # along body x (forward, down)
+    up = 0.5 * rho / params.mass_kg * params.drag_area_up_m2 * (v * s) ** 2  # along the thrust axis
+    lift = fwd * s - up * c
+    thrust_g = np.maximum(1.0 - lift / GRAVITY_MPS2, 0.0) / c
+    drag = fwd * c + up * s + params.rotor_drag_per_s * np.sqrt(rho / SEA_LEVEL_DENSITY_KGPM3 * thrust_g) * v
+    return (GRAVITY_MPS2 - lift) * math.tan(lean_rad) - drag
+
+
+def max_level_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike) -> NDArray[np.float64]:
+    """Top speed (m/s) in level flight at the lean limit, where drag takes all the horizontal thrust,
+    at altitude (m AMSL, any shape) in the vehicle's air (``air_temperature_c``)."""
+    rho = air_density_kgpm3(alt_amsl_m, params.air_temperature_c)
+    lean = math.radians(params.angle_max_deg)
+    lo, hi = np.zeros_like(rho), np.full_like(rho, 60.0)
+    for _ in range(60):  # bisection: the excess falls monotonically with speed
+        mid = 0.5 * (lo + hi)
+        over = level_flight_excess_mps2(params, mid, lean, rho) < 0
+        lo, hi = np.where(over, lo, mid), np.where(over, mid, hi)
+    return 0.5 * (lo + hi)
