@@ -17,7 +17,7 @@ from pathlib import Path
 from terrafollow.cli._options import add_mission_arguments, target_agl_m
 from terrafollow.cli.common import add_dem_arguments, open_dem
 from terrafollow.errors import ConfigurationError
-from terrafollow.planning.params import PLAN_SUFFIXES, PlanParams
+from terrafollow.planning.params import FRAMES, PLAN_SUFFIXES, PlanParams
 
 DEFAULT_TOLERANCE_M = 5.0
 
@@ -26,9 +26,13 @@ def add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of a terrain-adjusted plan (shared with ``experiment modes``)."""
     d = PlanParams()
     g = parser.add_argument_group("terrain-adjusted plan")
-    g.add_argument("--frame", choices=("relative", "amsl"), default=d.frame,
-                   help="altitude frame: relative to home (frame 3, home = DEM height at take-off) or AMSL "
-                        "(frame 0, the DEM's datum) (%(default)s)")
+    g.add_argument("--frame", choices=FRAMES, default=d.frame,
+                   help="altitude frame: relative to home (frame 3, home = DEM height at take-off), AMSL "
+                        "(frame 0, the DEM's datum), or terrain (frame 10: ArduPilot follows its own terrain grid, "
+                        "filled from this DEM; waypoints only where the grid would cut a ridge) (%(default)s)")
+    g.add_argument("--terrain-spacing", type=int, default=d.terrain_spacing_m, metavar="M",
+                   help="with --frame terrain: the autopilot's TERRAIN_SPACING, m (%(default)s, ArduPilot's default; "
+                        "see docs/flying.md for the choice)")
     g.add_argument("--max-items", type=int, default=d.max_items, metavar="N",
                    help="the autopilot's mission storage in items, home included; ArduCopter's depends on the board "
                         "(15 bytes an item: ~700 with 16 kB storage, fewer on APM 2.x, thousands with BRD_SD_MISSION) (%(default)s)")
@@ -46,7 +50,8 @@ def add_plan_arguments(parser: argparse.ArgumentParser) -> None:
 def plan_params(args: argparse.Namespace, agl_m: float, tolerance_m: float, speed_mps: float | None) -> PlanParams:
     return PlanParams(agl_m=agl_m, tolerance_m=tolerance_m, frame=args.frame, speed_mps=speed_mps, step_m=args.step,
                       min_clearance_m=args.min_clearance, gnss_error_m=args.gnss_error,
-                      dem_accuracy_m=args.dem_accuracy, max_items=args.max_items)
+                      dem_accuracy_m=args.dem_accuracy, max_items=args.max_items,
+                      terrain_spacing_m=args.terrain_spacing)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

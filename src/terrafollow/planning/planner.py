@@ -57,6 +57,7 @@ MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_FRAME_MISSION = 2
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
 
 @dataclass(frozen=True)
 class Item:
@@ -135,7 +136,8 @@ class PlannedMission:
 
     @property
     def frame(self) -> int:
-        return MAV_FRAME_GLOBAL_RELATIVE_ALT if self.params.frame == "relative" else MAV_FRAME_GLOBAL
+        return {"relative": MAV_FRAME_GLOBAL_RELATIVE_ALT, "terrain": MAV_FRAME_GLOBAL_TERRAIN_ALT}.get(
+            self.params.frame, MAV_FRAME_GLOBAL)
 
 
 def _fmt(lat: float, lon: float) -> str:
@@ -276,6 +278,12 @@ def check_legs(terrain, lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float6
     s = sample_route(lat_deg, lon_deg, step_m)
     g = _ground(terrain, s, "plan")
     z = np.interp(s.distance_m, s.waypoint_distance_m, np.asarray(alt_m, float))
+    return flown_check(terrain, s, g, z, agl_m, gnss_error_m)
+
+
+def flown_check(terrain, s: RouteSamples, g: NDArray[np.float64], z: NDArray[np.float64], agl_m: float,
+                gnss_error_m: float) -> LegCheck:
+    """The :class:`LegCheck` of altitudes ``z`` flown over the samples ``s`` of bilinear ground ``g`` (DEM datum)."""
     cons = conservative_ground(terrain, s, g, gnss_error_m)
     dev = np.abs(z - g - agl_m)
     clear = z - cons
@@ -291,6 +299,10 @@ def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
     p = params
     if len(mission.waypoints) < 2 or mission.length_m <= 0.0:
         raise PlanError(f"{mission.path}: the route needs two distinct waypoints to plan legs along")
+    if p.frame == "terrain":
+        from terrafollow.planning.terrain_frame import plan_terrain_frame
+
+        return plan_terrain_frame(terrain, mission, p)
     uncertainty = dem_uncertainty_m(terrain, mission, p.dem_accuracy_m)
     if p.tolerance_m < uncertainty:
         raise PlanError(
@@ -336,12 +348,7 @@ def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
         leg_speed[i] = v if abs(grade) * v <= limit * (1 + 1e-9) else _slow_speed(limit / abs(grade))
 
     notes: list[str] = []
-    take_lat, take_lon = ((mission.home.lat_deg, mission.home.lon_deg) if mission.home is not None
-                          else (float(lat[0]), float(lon[0])))
-    try:
-        home_alt = float(terrain.height_m(take_lat, take_lon))
-    except TerrafollowError as exc:
-        raise PlanError(f"{mission.path}: take-off point {_fmt(take_lat, take_lon)}: {exc}") from None
+    take_lat, take_lon, home_alt = take_off_point(terrain, mission)
     datum = datum_name(terrain)
     offset = home_alt if p.frame == "relative" else 0.0
     frame = MAV_FRAME_GLOBAL_RELATIVE_ALT if p.frame == "relative" else MAV_FRAME_GLOBAL
@@ -353,19 +360,8 @@ def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
         notes.append(f"altitudes are relative to home: home is the DEM height at the take-off point, "
                      f"{home_alt:.1f} m ({datum}); the vehicle must take off there")
 
-    items: list[Item] = []
-    if mission.takeoff_alt_m is not None:
-        items.append(Item(MAV_CMD_NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                          (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(mission.takeoff_alt_m)), "take-off item of the source mission"))
-    else:
-        items.append(Item(MAV_CMD_NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                          (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, round(float(z[0] - home_alt), 2)),
-                          "take-off added: climb above home to the first waypoint's altitude"))
-        notes.append("the source mission has no take-off item: one was added (climb at home to the first "
-                     "waypoint's altitude), as ArduCopter's AUTO needs one to start from the ground")
+    items = start_items(mission, float(z[0] - home_alt), speed, notes)
     current = speed
-    items.append(Item(MAV_CMD_DO_CHANGE_SPEED, MAV_FRAME_MISSION, (1.0, speed, -1.0, 0.0, 0.0, 0.0, 0.0),
-                      "mission speed"))
     for i in range(len(ks)):
         if i > 0 and abs(leg_speed[i - 1] - current) > 1e-6:
             current = float(leg_speed[i - 1])
@@ -375,15 +371,7 @@ def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
         items.append(Item(MAV_CMD_NAV_WAYPOINT, frame, (0.0, 0.0, 0.0, 0.0, float(lat[i]), float(lon[i]),
                                                          float(z[i] - offset)),
                           f"planned waypoint {i} at {d[ks[i]]:.0f} m along the route"))
-    if mission.end_action is EndAction.RETURN_TO_LAUNCH:
-        items.append(Item(MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_FRAME_MISSION, (0.0,) * 7, "end item of the source mission (RTL)"))
-    elif mission.end_action is EndAction.LAND:
-        items.append(Item(MAV_CMD_NAV_LAND, MAV_FRAME_GLOBAL_RELATIVE_ALT, (0.0,) * 7,
-                          "end item of the source mission (land at the last waypoint)"))
-    if len(items) + 1 > p.max_items:
-        raise PlanError(f"{mission.path}: the plan needs {len(items) + 1} mission items (home included, "
-                        f"{len(ks)} waypoints) but the autopilot stores {p.max_items} (--max-items; ArduCopter's limit "
-                        "depends on the board's storage): widen the tolerance or split the route")
+    finish_items(mission, items, len(ks), p.max_items)
 
     z_written = np.array([it.alt_m for it in items if it.command == MAV_CMD_NAV_WAYPOINT]) + offset
     check = check_legs(terrain, lat, lon, z_written, p.agl_m, p.gnss_error_m)
@@ -393,3 +381,41 @@ def plan_mission(terrain, mission: Mission, params: PlanParams = PlanParams(),
         waypoint_distance_m=d[ks_arr], leg_speed_mps=leg_speed, params=p, speed_mps=speed, vertical_datum=datum,
         source=mission.path, name=mission.name or "terrafollow plan", check=check, dem_uncertainty_m=uncertainty,
         notes=tuple(notes))
+
+
+def take_off_point(terrain, mission: Mission) -> tuple[float, float, float]:
+    """(lat, lon, DEM height) of home: the mission's home, else its first waypoint; PlanError off the DEM."""
+    lat, lon = ((mission.home.lat_deg, mission.home.lon_deg) if mission.home is not None
+                else (float(mission.lat_deg[0]), float(mission.lon_deg[0])))
+    try:
+        return float(lat), float(lon), float(terrain.height_m(lat, lon))
+    except TerrafollowError as exc:
+        raise PlanError(f"{mission.path}: take-off point {_fmt(lat, lon)}: {exc}") from None
+
+
+def start_items(mission: Mission, first_rel_alt_m: float, speed_mps: float, notes: list[str]) -> list[Item]:
+    """TAKEOFF (the source's, else a climb at home to ``first_rel_alt_m`` above it) and the mission speed."""
+    if mission.takeoff_alt_m is not None:
+        takeoff = Item(MAV_CMD_NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                       (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(mission.takeoff_alt_m)), "take-off item of the source mission")
+    else:
+        takeoff = Item(MAV_CMD_NAV_TAKEOFF, MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                       (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, round(first_rel_alt_m, 2)),
+                       "take-off added: climb above home to the first waypoint's altitude")
+        notes.append("the source mission has no take-off item: one was added (climb at home to the first "
+                     "waypoint's altitude), as ArduCopter's AUTO needs one to start from the ground")
+    return [takeoff, Item(MAV_CMD_DO_CHANGE_SPEED, MAV_FRAME_MISSION, (1.0, speed_mps, -1.0, 0.0, 0.0, 0.0, 0.0),
+                          "mission speed")]
+
+
+def finish_items(mission: Mission, items: list[Item], n_waypoints: int, max_items: int) -> None:
+    """Append the source mission's end item (RTL / LAND); PlanError when the autopilot cannot store the plan."""
+    if mission.end_action is EndAction.RETURN_TO_LAUNCH:
+        items.append(Item(MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_FRAME_MISSION, (0.0,) * 7, "end item of the source mission (RTL)"))
+    elif mission.end_action is EndAction.LAND:
+        items.append(Item(MAV_CMD_NAV_LAND, MAV_FRAME_GLOBAL_RELATIVE_ALT, (0.0,) * 7,
+                          "end item of the source mission (land at the last waypoint)"))
+    if len(items) + 1 > max_items:
+        raise PlanError(f"{mission.path}: the plan needs {len(items) + 1} mission items (home included, "
+                        f"{n_waypoints} waypoints) but the autopilot stores {max_items} (--max-items; ArduCopter's limit "
+                        "depends on the board's storage): widen the tolerance or split the route")

@@ -9,13 +9,15 @@ into the same waypoints (tested).
   ``vehicleType`` 2 (quadrotor), ``globalPlanAltitudeMode``, ``plannedHomePosition`` [lat, lon,
   alt AMSL] and ``items`` of SimpleItems (``autoContinue``, ``command``, ``doJumpId`` = sequence
   number from 1, ``frame``, ``params`` [7], ``type``; items with a position also ``Altitude``,
-  ``AltitudeMode`` (1 relative, 2 AMSL, as QGC's AltitudeMode enum) and ``AMSLAltAboveTerrain``
-  (null: the altitudes are not QGC's "calculated above terrain").
+  ``AltitudeMode`` (1 relative, 2 AMSL, 4 terrain frame: QGC's AltMode enum AltitudeModeRelative,
+  AltitudeModeAbsolute, AltitudeModeTerrainFrame, with ``frame`` 3, 0, 10) and ``AMSLAltAboveTerrain``
+  (null: the altitudes are not QGC's "calculated above terrain"); ``globalPlanAltitudeMode`` is the
+  waypoints' mode.
 * ``.waypoints`` / ``.txt``: QGC WPL 110, tab-separated, line 0 the home (frame 0, AMSL).
 * ``.kml``: one LineString in ``altitudeMode`` absolute (heights above sea level in the DEM's
-  datum), for Google Earth; KML holds no take-off, speed or end items.
+  datum; for a terrain-frame plan the heights AUTO targets at the waypoints), for Google Earth; KML holds no take-off, speed or end items.
 * ``.csv``: one row per waypoint: ``lat_deg, lon_deg``, the height in the plan's frame
-  (``rel_alt_m`` or ``amsl_m``), ``speed_mps`` (to that waypoint), ``ground_m`` and
+  (``rel_alt_m``, ``amsl_m``, or ``agl_m`` above ArduPilot's grid for a terrain-frame plan), ``speed_mps`` (to that waypoint), ``ground_m`` and
   ``planned_agl_m``; like KML it holds waypoints only.
 """
 
@@ -30,12 +32,14 @@ from xml.sax.saxutils import escape
 
 from terrafollow.errors import ConfigurationError
 from terrafollow.planning.params import PLAN_SUFFIXES
-from terrafollow.planning.planner import MAV_FRAME_GLOBAL_RELATIVE_ALT, PlannedMission
+from terrafollow.planning.planner import MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT, PlannedMission
 
 QGC_FIRMWARE_ARDUPILOT = 3
 QGC_VEHICLE_QUADROTOR = 2
 QGC_ALT_MODE_RELATIVE = 1
 QGC_ALT_MODE_ABSOLUTE = 2
+QGC_ALT_MODE_TERRAIN_FRAME = 4
+_QGC_MODES = {MAV_FRAME_GLOBAL_RELATIVE_ALT: QGC_ALT_MODE_RELATIVE, MAV_FRAME_GLOBAL_TERRAIN_ALT: QGC_ALT_MODE_TERRAIN_FRAME}
 _POSITIONAL = frozenset({16, 21, 22})
 
 
@@ -45,12 +49,12 @@ def _json_number(value: float) -> float | None:
 
 def plan_document(planned: PlannedMission) -> dict:
     """The QGroundControl plan file's JSON object."""
-    mode = QGC_ALT_MODE_RELATIVE if planned.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT else QGC_ALT_MODE_ABSOLUTE
+    mode = _QGC_MODES.get(planned.frame, QGC_ALT_MODE_ABSOLUTE)
     items = []
     for seq, item in enumerate(planned.items, start=1):
         obj: dict = {}
         if item.command in _POSITIONAL:
-            item_mode = QGC_ALT_MODE_RELATIVE if item.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT else QGC_ALT_MODE_ABSOLUTE
+            item_mode = _QGC_MODES.get(item.frame, QGC_ALT_MODE_ABSOLUTE)
             obj.update(AMSLAltAboveTerrain=None, Altitude=item.alt_m, AltitudeMode=item_mode)
         obj.update(autoContinue=True, command=item.command, doJumpId=seq, frame=item.frame,
                    params=[_json_number(v) for v in item.params], type="SimpleItem")
@@ -122,17 +126,18 @@ def write_kml(planned: PlannedMission, path: str | os.PathLike[str]) -> Path:
 
 
 def write_csv(planned: PlannedMission, path: str | os.PathLike[str]) -> Path:
-    relative = planned.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
-    offset = planned.home[2] if relative else 0.0
+    column = {MAV_FRAME_GLOBAL_RELATIVE_ALT: "rel_alt_m", MAV_FRAME_GLOBAL_TERRAIN_ALT: "agl_m"}.get(planned.frame, "amsl_m")
+    offset = planned.home[2] if planned.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT else 0.0
+    written = [it.alt_m for it in planned.items if it.command == 16]
     path = Path(path)
     speeds = [planned.speed_mps, *planned.leg_speed_mps]
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["seq", "lat_deg", "lon_deg", "rel_alt_m" if relative else "amsl_m", "speed_mps",
-                    f"ground_m_{planned.vertical_datum}", "planned_agl_m"])
+        w.writerow(["seq", "lat_deg", "lon_deg", column, "speed_mps", f"ground_m_{planned.vertical_datum}", "planned_agl_m"])
         for i, (la, lo, z, g) in enumerate(zip(planned.waypoint_lat_deg, planned.waypoint_lon_deg,
                                                planned.waypoint_alt_m, planned.waypoint_ground_m)):
-            w.writerow([i, repr(float(la)), repr(float(lo)), f"{z - offset:.4f}", f"{speeds[i]:.2f}", f"{g:.3f}",
+            alt = written[i] if planned.frame == MAV_FRAME_GLOBAL_TERRAIN_ALT else z - offset
+            w.writerow([i, repr(float(la)), repr(float(lo)), f"{alt:.4f}", f"{speeds[i]:.2f}", f"{g:.3f}",
                         f"{z - g:.3f}"])
     return path
 

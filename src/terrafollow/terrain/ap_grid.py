@@ -208,6 +208,19 @@ HeightSampler = Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[NDArr
 """``sample(lat_deg, lon_deg) -> (heights_m, valid)``: heights in the datum the autopilot expects."""
 
 
+def dem_sampler(terrain) -> HeightSampler:
+    """A :class:`~terrafollow.terrain.Terrain`'s own bilinear heights (its vertical datum) as a sampler.
+
+    What terrafollow's planner and AUTO model use for ArduPilot's grid: AUTO flies the difference of
+    the grid between the vehicle and home (``AP_Terrain::height_above_terrain``), which a datum offset
+    that varies as slowly as a geoid does not change; the terrain service sends EGM96 heights
+    (:func:`terrafollow.terrain.egm96.ardupilot_sampler`)."""
+    def sample(lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        h, ok = terrain.heights_m(lat_deg, lon_deg, with_mask=True)
+        return np.asarray(h, float), np.asarray(ok, bool)
+    return sample
+
+
 def to_int16_m(heights_m: ArrayLike) -> NDArray[np.int16]:
     """Heights as TERRAIN_DATA carries them: whole metres, rounded to nearest (MAVProxy truncates)."""
     return np.clip(np.rint(np.asarray(heights_m, float)), -32768, 32767).astype(np.int16)
@@ -232,6 +245,22 @@ def grid_heights_m(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike
     west = (1 - fx) * h[0] + fx * h[2]
     east = (1 - fx) * h[1] + fx * h[3]
     return np.where(ok, (1 - fy) * west + fy * east, np.nan), ok
+
+
+def flown_height_m(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_above_terrain_m: ArrayLike,
+                   spacing_m: int, home: tuple[float, float, float]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The altitude ArduCopter's AUTO targets at points for terrain-frame altitudes (flat arrays, the datum
+    of ``home``'s altitude): home altitude + altitude above terrain + grid(point) - grid(home).
+
+    AC_WPNav adds ``get_terrain_offset`` (from ``AP_Terrain::height_above_terrain``: the relative-to-home
+    altitude minus the grid's rise from home to the vehicle) to the terrain-frame leg, so the grid
+    counts only as a difference from home, and home (``home`` = lat, lon and the altitude the vehicle
+    armed at, the ground there) is where the autopilot's terrain meets the real ground. (heights, valid)."""
+    lat = np.ravel(np.asarray(lat_deg, float))
+    lon = np.ravel(np.asarray(lon_deg, float))
+    grid, ok = grid_heights_m(sample, np.append(lat, home[0]), np.append(lon, home[1]), spacing_m)
+    alt = np.broadcast_to(np.asarray(alt_above_terrain_m, float), lat.shape)
+    return home[2] + alt + grid[:-1] - grid[-1], ok[:-1] & ok[-1]
 
 
 @dataclass(frozen=True)
