@@ -125,3 +125,25 @@ def test_cli_names_the_autopilot_settings_and_refuses_a_route_whose_grid_leaves_
                                        None, f"wp{i}") for i, w in enumerate(m.waypoints)))
     with pytest.raises(PlanError, match=r"lat 3\d\.\d{6}, lon -\d\.\d{6}.*ArduPilot's grid points"):
         plan_mission(ridge_dem, edge, PlanParams(frame="terrain"))
+
+
+def test_simulate_auto_flies_the_grid_within_the_ridge_threshold(ridge_dem, tmp_path):
+    """``simulate --auto`` of a frame-10 plan flies ArduPilot's grid, not the DEM. Bound below the wanted AGL:
+    the plan's ridge threshold (5 m) + the grid's whole-metre rounding (0.5 m) + AUTO's vertical tracking on
+    a climbing leg (position P 1/s at <= WPNAV_SPEED_UP 2.5 m/s, the feed-forward taking most: 1.5 m)."""
+    from terrafollow.sim.auto import simulate_auto
+
+    for tolerance, bound_below in ((5.0, 5.0 + 0.5 + 1.5), (50.0, None)):
+        planned = plan_mission(ridge_dem, _route(ridge_dem, 1500.0, 2600.0),
+                               PlanParams(agl_m=40.0, tolerance_m=tolerance, frame="terrain"))
+        result = simulate_auto(ridge_dem, load_mission(write_planned(planned, tmp_path / f"r{tolerance:g}.plan")), 40.0)
+        assert result.completed
+        log = result.log
+        on = log.waypoint_index >= 1
+        agl = log.agl_m[on]
+        flat = np.abs(log.north_m[on] + 1500.0 - CREST_M) > 150.0
+        assert np.abs(agl[flat] - 40.0).max() < 0.5 + 0.5       # rounding + tracking on level legs
+        if bound_below is None:   # the source route alone: the grid cuts the ridge, as on the autopilot
+            assert agl.min() < 40.0 - 0.5 * RIDGE_HEIGHT_M
+        else:
+            assert agl.min() >= 40.0 - bound_below and agl.max() <= 40.0 + bound_below

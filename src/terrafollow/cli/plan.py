@@ -5,7 +5,9 @@ within ``--agl`` +- ``--tolerance`` of the DEM ground and above ``check``'s clea
 legs steeper than WPNAV_SPEED_UP/DN allow (DO_CHANGE_SPEED), keeps the mission's take-off, speed
 and end items, and writes the format ``--out``'s extension names: ``.plan`` (QGroundControl),
 ``.waypoints``/``.txt`` (QGC WPL 110, Mission Planner), ``.kml`` (absolute heights, Google Earth)
-or ``.csv``. Prints the waypoint count, the worst AGL deviation and the minimum clearance along
+or ``.csv``. With ``--frame terrain`` the waypoints are terrain-frame (10) for ArduPilot's own
+terrain following on its grid of ``--terrain-spacing`` (TERRAIN_SPACING), added only where that grid
+would cut a ridge. Prints the waypoint count, the worst AGL deviation and the minimum clearance along
 the legs (re-sampled every 2 m). Exit 0 when written; 2 when the plan is refused (nothing written).
 """
 
@@ -114,7 +116,7 @@ def _predict(args: argparse.Namespace, path: Path, agl: float, *, print_figures:
 
     planned = load_mission(path)
     with open_dem(args) as terrain:
-        result = simulate_auto(terrain, planned, agl)
+        result = simulate_auto(terrain, planned, agl, terrain_spacing_m=args.terrain_spacing)
         if report:
             from terrafollow.report import simulated_run, write_report
 

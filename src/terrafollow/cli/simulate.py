@@ -6,7 +6,8 @@ Writes into ``--out``: ``log.csv`` (one row per 200 ms, see ``terrafollow.sim.lo
 ``agl_error_hist.png``, ``vertical_speed.png``) and, with ``--compare``, the "without
 adjustment" flight (``log_without.csv``, ``comparison.png``) with where it would have hit the ground.
 With ``--auto PLAN`` it flies a planned mission file (``terrafollow plan``) in ArduCopter's AUTO
-mode instead (``terrafollow.sim.auto``: straight-line waypoint navigation, no real-time terrain
+mode instead (``terrafollow.sim.auto``: straight-line waypoint navigation; terrain-frame waypoints on
+ArduPilot's grid of ``--terrain-spacing``; otherwise no real-time terrain
 following); ``--agl`` is then the wanted height the metrics measure against.
 Exit 0 when the mission completed without touching the ground, 1 otherwise.
 """
@@ -36,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.add_argument("--auto", type=Path, metavar="PLAN",
                    help="fly this planned mission in AUTO (waypoint navigation) instead of following terrain")
+    p.add_argument("--terrain-spacing", type=int, default=100, metavar="M",
+                   help="with --auto: the autopilot's TERRAIN_SPACING for terrain-frame waypoints, m (%(default)s)")
     p.set_defaults(func=run)
 
 
@@ -57,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
     with terrain:
         progress = sys.stderr.isatty()
         if args.auto is not None:
-            result = simulate_auto(terrain, mission, agl, vehicle, max_time_s=args.max_time, seed=args.seed)
+            result = simulate_auto(terrain, mission, agl, vehicle, max_time_s=args.max_time, seed=args.seed,
+                                   terrain_spacing_m=args.terrain_spacing)
         else:
             result = simulate(terrain, mission, params, vehicle, max_time_s=args.max_time, seed=args.seed,
                               progress=progress)

@@ -4,8 +4,12 @@ The navigator (:mod:`terrafollow.vehicle.wpnav`) turns the mission items into po
 targets; every physics step the vehicle model gets ``target velocity + PSC_POS*_P x (target -
 sensed position)`` as its velocity target (the autopilot's position controller; the targets are
 taken :func:`~terrafollow.vehicle.wpnav.response_lead_s` ahead, standing in for AUTO's acceleration
-feed-forward). No terrain is read in flight:
-the DEM only gives the home altitude and the log's ground column.
+feed-forward). For relative and AMSL waypoints no terrain is read in flight: the DEM only gives the
+home altitude and the log's ground column. Terrain-frame waypoints (MAV_FRAME_GLOBAL_TERRAIN_ALT)
+are flown as ArduCopter does on its AP_Terrain grid of ``terrain_spacing_m`` (TERRAIN_SPACING): the
+DEM sampled at the grid's points, whole metres, bilinear between them
+(:class:`~terrafollow.terrain.ap_grid.GridOffset`), the grid's height under the vehicle added to the
+terrain-frame leg (:mod:`terrafollow.vehicle.wpnav`).
 
 The flight starts where :func:`terrafollow.sim.simulator.simulate` starts, hovering over the first
 waypoint at its planned altitude (after the take-off, which is then already done), and ends when
@@ -47,6 +51,16 @@ def home_of(terrain: Terrain, mission: Mission) -> tuple[float, float, float]:
         raise SimulationError(f"{mission.path}: home: {exc}") from None
 
 
+def _grid_offset(terrain: Terrain, mission: Mission, frame: LocalFrame, spacing_m: int):
+    """AP_Terrain's offset for terrain-frame items: the DEM on ArduPilot's grid, as a difference from home."""
+    from terrafollow.terrain.ap_grid import GridOffset, dem_sampler
+
+    try:
+        return GridOffset(dem_sampler(terrain), spacing_m, home_of(terrain, mission), frame.to_geodetic)
+    except TerrafollowError as exc:
+        raise SimulationError(f"{mission.path}: {exc}") from None
+
+
 def _cross_track_m(pos: np.ndarray, leg) -> float:
     if leg is None:
         return 0.0
@@ -60,9 +74,11 @@ def _cross_track_m(pos: np.ndarray, leg) -> float:
 
 
 def simulate_auto(terrain: Terrain, mission: Mission, agl_m: float, vehicle: VehicleParams | None = None, *,
-                  nav: WPNavParams | None = None, max_time_s: float | None = None, seed: int | None = 0) -> SimulationResult:
+                  nav: WPNavParams | None = None, max_time_s: float | None = None, seed: int | None = 0,
+                  terrain_spacing_m: int = 100) -> SimulationResult:
     """Fly ``mission`` (a planned mission read from a file) in AUTO; ``agl_m`` is the wanted AGL the
-    summary's AGL error is measured against. Returns the same :class:`SimulationResult` as ``simulate``."""
+    summary's AGL error is measured against; ``terrain_spacing_m``: the autopilot's TERRAIN_SPACING for
+    terrain-frame waypoints. Returns the same :class:`SimulationResult` as ``simulate``."""
     vehicle = vehicle or VehicleParams()
     nav = nav or WPNavParams.from_vehicle(vehicle)
     frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
@@ -76,10 +92,13 @@ def simulate_auto(terrain: Terrain, mission: Mission, agl_m: float, vehicle: Veh
     start = np.array([[*first.position_m[:2], first.position_m[2]]]) if first.position_m is not None else None
     if start is None:
         raise SimulationError(f"{mission.path}: the first waypoint has no position")
+    grid = _grid_offset(terrain, mission, frame, terrain_spacing_m) if any(it.terrain for it in items) else None
+    if first.terrain:
+        start[0, 2] += grid(*start[0, :2])   # hovering at the height AUTO flies the first waypoint at
     veh = Multicopter(vehicle, start)
     navigator = WaypointNavigator(items, nav, start[0], np.array([float(home_e), float(home_n), home_alt]),
                                   ground=lambda e, n: float(terrain.heights_local_m(frame, e, n)),
-                                  lead_s=response_lead_s(vehicle))
+                                  lead_s=response_lead_s(vehicle), terrain=grid)
     rng = np.random.default_rng(seed)
     dt = vehicle.physics_dt_s
     per_row = max(1, int(round(PERIOD_S / dt)))
@@ -95,6 +114,11 @@ def simulate_auto(terrain: Terrain, mission: Mission, agl_m: float, vehicle: Veh
         sensed = veh.sense(rng)
         pos = np.array([sensed.position_m[0, 0], sensed.position_m[0, 1], sensed.alt_m[0]])
         target = navigator.update(veh.time_s, pos)
+        if navigator.terrain_missing_s > 0.0:
+            lat, lon = frame.to_geodetic(pos[0], pos[1])
+            raise SimulationError(f"{mission.path}: at t={veh.time_s:.1f} s (lat {float(lat):.6f}, lon {float(lon):.6f}) "
+                                  f"ArduPilot's {terrain_spacing_m} m terrain grid points are off the DEM: AUTO would "
+                                  "stop there and fail over to RTL")
         if any(s == last_seq for s in target.reached):
             completed = True
         if target.current_seq in wp_index:

@@ -263,6 +263,50 @@ def flown_height_m(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike
     return home[2] + alt + grid[:-1] - grid[-1], ok[:-1] & ok[-1]
 
 
+class GridOffset:
+    """The terrain offset ArduCopter's AUTO adds to terrain-frame altitudes, at local points:
+    ``home altitude + grid(point) - grid(home)`` (see :func:`flown_height_m`), for the AUTO model.
+
+    ``to_geodetic(east, north) -> (lat, lon)`` places local points; ``home`` = (lat, lon, altitude).
+    Each grid cell's four whole-metre heights are sampled once; a call is scalar arithmetic (the
+    model asks every physics step). ``__call__`` returns None where the grid points are off the DEM.
+    """
+
+    def __init__(self, sample: HeightSampler, spacing_m: int, home: tuple[float, float, float],
+                 to_geodetic: Callable[[float, float], tuple[float, float]]) -> None:
+        self.sample, self.spacing_m, self.to_geodetic = sample, check_spacing(spacing_m), to_geodetic
+        self._cells: dict[tuple[int, int, int, int], NDArray[np.float64] | None] = {}
+        home_grid = self.grid_m(home[0], home[1])
+        if home_grid is None:
+            raise OutsideCoverageError(f"home (lat {home[0]:.6f}, lon {home[1]:.6f}): ArduPilot's grid points around it "
+                                       "are off the DEM", home[0], home[1])
+        self.base_m = home[2] - home_grid
+
+    def grid_m(self, lat_deg: float, lon_deg: float) -> float | None:
+        """``AP_Terrain::height_amsl`` at a point (scalar ``calculate_grid_info`` and bilinear)."""
+        s = self.spacing_m
+        lat_e7, lon_e7 = round(lat_deg * 1e7), round(lon_deg * 1e7)
+        ref_lat, ref_lon = (lat_e7 // _E7) * _E7, (lon_e7 // _E7) * _E7
+        north = (lat_e7 - ref_lat) * LOCATION_SCALING_FACTOR
+        east = (lon_e7 - ref_lon) * LOCATION_SCALING_FACTOR * max(math.cos((ref_lat + lat_e7) * 0.5e-7 * math.pi / 180.0), 0.01)
+        nx, ny = math.floor(north / s), math.floor(east / s)
+        key = (ref_lat, ref_lon, nx, ny)
+        if key not in self._cells:
+            la, lo = node_latlon(ref_lat, ref_lon, nx + np.array([0, 0, 1, 1]), ny + np.array([0, 1, 0, 1]), float(s))
+            h, ok = self.sample(la, lo)
+            self._cells[key] = to_int16_m(h).astype(float) if np.all(ok) else None
+        h = self._cells[key]
+        if h is None:
+            return None
+        fx, fy = north / s - nx, east / s - ny
+        return (1 - fy) * ((1 - fx) * h[0] + fx * h[2]) + fy * ((1 - fx) * h[1] + fx * h[3])
+
+    def __call__(self, east_m: float, north_m: float) -> float | None:
+        lat, lon = self.to_geodetic(east_m, north_m)
+        grid = self.grid_m(float(lat), float(lon))
+        return None if grid is None else self.base_m + grid
+
+
 @dataclass(frozen=True)
 class RidgePoint:
     """A terrain-frame waypoint needed where ArduPilot's grid would cut a ridge.

@@ -111,3 +111,15 @@ def shape_vel_accel_xy(o: Ops, cmd_x: Any, cmd_y: Any, vx: Any, vy: Any, ax: Any
     d = o.sqrt(dx * dx + dy * dy)
     s = o.where(d > step, step / o.maximum(d, _TINY), 1.0)
     return ax + dx * s, ay + dy * s
+
+
+def shape_pos_vel_accel(o: Ops, pos_cmd: Any, pos: Any, vel: Any, accel: Any, vel_min: Any, vel_max: Any,
+                        accel_min: Any, accel_max: Any, jerk_max: Any, dt: float) -> Any:
+    """New desired acceleration on one axis towards the position ``pos_cmd`` (at rest) from ``pos``/``vel``/``accel``:
+    the square-root controller's velocity (half the braking acceleration and jerk, as ArduPilot's
+    ``shape_pos_vel_accel``), limited to [``vel_min``, ``vel_max``], then :func:`shape_vel_accel`."""
+    error = pos_cmd - pos
+    brake = o.where(error > 0.0, -accel_min, accel_max)
+    vel_cmd = sqrt_controller(o, error, 0.5 * jerk_max / brake, 0.5 * brake, dt)
+    vel_cmd = o.minimum(o.maximum(vel_cmd, vel_min), vel_max)
+    return shape_vel_accel(o, vel_cmd, vel, accel, accel_min, accel_max, jerk_max, dt)

@@ -22,6 +22,18 @@ What it reproduces from AC_WPNav / SCurve (ArduCopter 4.x):
   above it); LAND descends at LAND_SPEED_HIGH (default WPNAV_SPEED_DN) down to LAND_ALT_LOW above
   the ground, then at LAND_SPEED; RTL climbs to RTL_ALT above home if lower, flies home, lands.
 
+* terrain-frame waypoints (MAV_FRAME_GLOBAL_TERRAIN_ALT, ``NavItem.terrain``): the leg's S-curve runs
+  in altitudes above terrain and the position target is raised by the terrain offset, the terrain
+  height under the *vehicle* (``terrain(east, north)``, AP_Terrain's grid as a difference from home,
+  :func:`terrafollow.terrain.ap_grid.flown_height_m`), input-shaped as ``AC_PosControl::
+  update_pos_offset_z`` does (jerk-limited towards it within WPNAV_SPEED_UP/DN, WPNAV_ACCEL_Z,
+  PSC_JERK_Z); while the vehicle is more than half WPNAV_TER_MARGIN (10 m) off the unshaped target
+  the leg's progress slows (``pos_offset_z_scaler``, through a jerk-limited speed scale as
+  AC_WPNav's ``vel_scaler_dt``; here on terrain-frame legs only). A change of frame between legs
+  converts the leg's origin with the terrain offset there and ends the corner blend (AC_WPNav only
+  blends legs of one frame). Without terrain data the target stops advancing
+  (``terrain_missing_s`` counts how long: ArduCopter's terrain failsafe acts after 5 s).
+
 Simplifications: speed changes act on legs not yet started (ArduCopter also re-plans the current
 leg), the corner blend starts at the beginning of braking (SCurve also checks the next leg's
 acceleration time), yaw is not modelled.
@@ -38,6 +50,7 @@ from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError
 from terrafollow.vehicle.params import VehicleParams
+from terrafollow.vehicle.shaping import SCALAR_OPS, shape_pos_vel_accel, shape_vel_accel
 
 NAV_WAYPOINT = 16
 NAV_RETURN_TO_LAUNCH = 20
@@ -52,7 +65,7 @@ Vector = NDArray[np.float64]
 class WPNavParams:
     """AUTO-mode parameters, SI (ArduCopter name and default in brackets).
 
-    ``speed_mps`` [WPNAV_SPEED 1000 cm/s], ``speed_up_mps`` [WPNAV_SPEED_UP 250], ``speed_dn_mps``
+    ``terrain_margin_m`` [WPNAV_TER_MARGIN 10 m], ``speed_mps`` [WPNAV_SPEED 1000 cm/s], ``speed_up_mps`` [WPNAV_SPEED_UP 250], ``speed_dn_mps``
     [WPNAV_SPEED_DN 150], ``accel_mps2`` [WPNAV_ACCEL 250 cm/s/s], ``accel_z_mps2`` [WPNAV_ACCEL_Z
     100], ``jerk_xy_mps3`` [PSC_JERK_XY 5], ``jerk_z_mps3`` [PSC_JERK_Z 5], ``radius_m``
     [WPNAV_RADIUS 200 cm], ``land_speed_mps`` [LAND_SPEED 50 cm/s], ``land_alt_low_m``
@@ -73,6 +86,7 @@ class WPNavParams:
     rtl_alt_m: float = 15.0
     pos_xy_p: float = 1.0
     pos_z_p: float = 1.0
+    terrain_margin_m: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("speed_mps", "speed_up_mps", "speed_dn_mps", "accel_mps2", "accel_z_mps2", "jerk_xy_mps3",
@@ -94,13 +108,15 @@ class WPNavParams:
 class NavItem:
     """One mission item in the local frame: ``seq`` (mission sequence number), ``command`` (MAV_CMD),
     ``position_m`` (east, north, up in the DEM datum) or None where the item acts "here" (TAKEOFF,
-    LAND without a position: then ``alt_m`` is its altitude, DEM datum), ``speed_mps`` for DO_CHANGE_SPEED."""
+    LAND without a position: then ``alt_m`` is its altitude, DEM datum), ``speed_mps`` for DO_CHANGE_SPEED;
+    ``terrain``: up and ``alt_m`` are altitudes above terrain (frames 10 / 11)."""
 
     seq: int
     command: int
     position_m: tuple[float, float, float] | None = None
     alt_m: float | None = None
     speed_mps: float | None = None
+    terrain: bool = False
 
 
 def kinematic_limit(direction: Vector, max_xy: float, max_up: float, max_down: float) -> float:
@@ -238,6 +254,9 @@ def response_lead_s(vehicle: VehicleParams) -> float:
 
 
 GroundFunction = Callable[[float, float], float]
+TerrainFunction = Callable[[float, float], "float | None"]
+"""``terrain(east, north)``: the terrain offset AUTO adds to terrain-frame altitudes there (the up frame's
+metres: home altitude + grid rise from home), None where the autopilot has no terrain data."""
 
 
 def _destination(item: NavItem, here: Vector) -> Vector:
@@ -255,13 +274,23 @@ class WaypointNavigator:
 
     ``home_m`` (3,): the home position (RTL's destination; its up is the home altitude).
     ``ground(east, north) -> m`` gives the ground height for LAND's two speeds and the landing
-    detection (None: the home altitude everywhere).
+    detection (None: the home altitude everywhere). ``terrain``: the autopilot's terrain offset
+    (:data:`TerrainFunction`) for terrain-frame items (None: no terrain data anywhere).
     """
 
     def __init__(self, items: Sequence[NavItem], params: WPNavParams, position_m: Vector, home_m: Vector,
-                 ground: GroundFunction | None = None, lead_s: float = 0.0) -> None:
+                 ground: GroundFunction | None = None, lead_s: float = 0.0,
+                 terrain: TerrainFunction | None = None) -> None:
         self.items = list(items)
         self.lead_s = float(lead_s)
+        self.terrain = terrain or (lambda e, n: None)
+        self.leg_terrain = False          # the active leg's altitudes are above terrain
+        self.offset = [0.0, 0.0, 0.0]     # shaped terrain offset: position, velocity, acceleration (up)
+        self.terrain_missing_s = 0.0      # how long the terrain offset has been unavailable
+        self._lag_s = 0.0                 # trajectory time lost to the terrain-margin slow-down
+        self._scale = [1.0, 0.0]          # leg-speed scale and its rate (vel_scaler_dt's shaping)
+        self._t_real = None
+        self._curve_z = float(position_m[2])
         self.p = params
         self.home = np.asarray(home_m, float).copy()
         self.ground = ground or (lambda e, n: float(self.home[2]))
@@ -310,6 +339,8 @@ class WaypointNavigator:
         item = self.items[self.k]
         self.current_seq = item.seq
         here = self._leg_end_or(position_m)
+        if item.terrain != self.leg_terrain:
+            here = self._change_frame(here, position_m, item.terrain)
         if item.command == NAV_TAKEOFF:
             target = here.copy()
             target[2] = item.alt_m if item.alt_m is not None else here[2]
@@ -334,6 +365,20 @@ class WaypointNavigator:
         else:
             raise ConfigurationError(f"mission item {item.seq}: MAV_CMD {item.command} is not flown by the AUTO model")
 
+    def _change_frame(self, here: Vector, position_m: Vector, terrain: bool) -> Vector:
+        """A leg in the other altitude frame: its origin converted with the terrain offset at the vehicle
+        (AC_WPNav ``set_wp_destination``), the shaped offset moved by as much so the target does not jump."""
+        offset = self.terrain(float(position_m[0]), float(position_m[1])) if terrain or self.leg_terrain else 0.0
+        if offset is None:
+            offset = self.offset[0]   # no data: the last shaped offset (the target then stops, see update)
+        here = here.copy()
+        sign = 1.0 if terrain else -1.0
+        here[2] -= sign * offset
+        self.offset[0] += sign * offset
+        self.leg_terrain = terrain
+        self.prev_leg = None
+        return here
+
     def _leg_end_or(self, position_m: Vector) -> Vector:
         return self.leg.end.copy() if self.leg is not None else np.asarray(position_m, float).copy()
 
@@ -350,7 +395,7 @@ class WaypointNavigator:
     def update(self, t_s: float, position_m: Vector) -> NavTarget:
         """Advance to time ``t_s`` (s, non-decreasing) with the vehicle at ``position_m`` (3,)."""
         position_m = np.asarray(position_m, float)
-        t_s = t_s + self.lead_s
+        t_s = self._advance_terrain(t_s, position_m) + self.lead_s
         self._t_prev = self.t
         self.t = t_s
         if self.leg is None and not self.complete and not self.landing and not self.landed:
@@ -364,7 +409,8 @@ class WaypointNavigator:
                 break
             if item.command == NAV_WAYPOINT:
                 nxt = self._next_nav(self.k + 1)
-                fast = nxt is not None and self.items[nxt].command == NAV_WAYPOINT
+                fast = (nxt is not None and self.items[nxt].command == NAV_WAYPOINT
+                        and self.items[nxt].terrain == item.terrain)
                 if fast:
                     # SCurve: the next leg starts once this one brakes and its remaining time is no longer
                     # than the next leg's acceleration; the waypoint is reached then
@@ -381,7 +427,7 @@ class WaypointNavigator:
                     self.prev_leg, self.leg = self.leg, following
                     self.current_seq = nitem.seq
                     continue
-                if not self.leg.finished(t_s) or np.linalg.norm(position_m - self.leg.end) > self.p.radius_m:
+                if not self.leg.finished(t_s) or np.linalg.norm(self._in_leg_frame(position_m) - self.leg.end) > self.p.radius_m:
                     break
                 self._item_done(t_s, position_m)
                 continue
@@ -398,6 +444,53 @@ class WaypointNavigator:
                 break
             break
         return self._target(t_s, position_m)
+
+    def _in_leg_frame(self, position_m: Vector) -> Vector:
+        """The vehicle's position in the active leg's altitude frame (above terrain: less the raw offset)."""
+        if not self.leg_terrain:
+            return position_m
+        offset = self.terrain(float(position_m[0]), float(position_m[1]))
+        return position_m - np.array([0.0, 0.0, self.offset[0] if offset is None else offset])
+
+    def _advance_terrain(self, t_s: float, position_m: Vector) -> float:
+        """Shape the terrain offset to time ``t_s`` and return the trajectory time (``t_s`` less the time
+        lost while the vehicle lagged the terrain-frame target, or waited for terrain data)."""
+        dt = 0.0 if self._t_real is None else max(t_s - self._t_real, 0.0)
+        self._t_real = t_s
+        idle = not self.leg_terrain and self.offset == [0.0, 0.0, 0.0] and self._scale == [1.0, 0.0]
+        if dt == 0.0 or idle:
+            return t_s - self._lag_s
+        p = self.p
+        wanted = 0.0
+        scale = 1.0
+        if self.leg_terrain and not self.landing and not self.complete:
+            offset = self.terrain(float(position_m[0]), float(position_m[1]))
+            if offset is None:
+                self.terrain_missing_s += dt
+                self._lag_s += dt
+                return t_s - self._lag_s
+            wanted = offset
+            # pos_offset_z_scaler: full speed within half the margin of the unshaped target, none at the margin
+            half = 0.5 * p.terrain_margin_m
+            error = abs(position_m[2] - (self._curve_z + offset))
+            scale = min(max(1.0 - (error - half) / half, 0.01), 1.0)
+        self.terrain_missing_s = 0.0
+        pos, vel, acc = self.offset
+        pos += vel * dt + 0.5 * acc * dt * dt
+        vel += acc * dt
+        acc = shape_pos_vel_accel(SCALAR_OPS, wanted, pos, vel, acc, -p.speed_dn_mps, p.speed_up_mps,
+                                  -p.accel_z_mps2, p.accel_z_mps2, p.jerk_z_mps3, dt)
+        self.offset = [pos, vel, acc]
+        # vel_scaler_dt: the leg speed's scale follows the scaler within WPNAV_ACCEL and the jerk limit
+        sv, sa = self._scale
+        speed = max(self.speed, 1e-6)
+        sv += sa * dt
+        sa = shape_vel_accel(SCALAR_OPS, scale * speed, sv * speed, sa * speed, -p.accel_mps2, p.accel_mps2,
+                             p.jerk_xy_mps3, dt) / speed
+        sv = min(max(sv, 0.0), 1.0)
+        self._scale = [sv, sa]
+        self._lag_s += dt * (1.0 - sv)
+        return t_s - self._lag_s
 
     def _target(self, t: float, position_m: Vector) -> NavTarget:
         leg_pair = None
@@ -424,6 +517,13 @@ class WaypointNavigator:
                     vel = vel + vel0
             leg_pair = (self.leg.start, self.leg.end)
             pos = pos - vel * self.lead_s
+            self._curve_z = float(pos[2])
+            vel = vel * min(max(self._scale[0] + self._scale[1] * self.lead_s, 0.0), 1.0)
+            if self.leg_terrain or self.offset[0] != 0.0 or self.offset[1] != 0.0:
+                off, v_off, a_off = self.offset
+                pos = pos + np.array([0.0, 0.0, off])
+                vel = vel + np.array([0.0, 0.0, v_off + a_off * self.lead_s])
+                leg_pair = tuple(x + np.array([0.0, 0.0, off]) for x in leg_pair)
             self.hold = pos.copy()
         else:
             pos, vel = self.hold.copy(), np.zeros(3)
@@ -434,13 +534,14 @@ class WaypointNavigator:
 
 _RELATIVE_FRAMES = frozenset({3, 6})
 _AMSL_FRAMES = frozenset({0, 5})
+_TERRAIN_FRAMES = frozenset({10, 11})
 
 
 def nav_items(items: Sequence, frame, home_alt_m: float) -> list[NavItem]:
     """Mission items (objects with ``command``, ``frame``, ``params`` [7], numbered from 1) in ``frame``
-    (a ``LocalFrame``), altitudes relative to home (frames 3/6) raised by ``home_alt_m`` and AMSL
-    ones (0/5) taken as the DEM datum. Items the AUTO model does not fly are refused, naming them;
-    terrain frames (10/11) need the autopilot's terrain database, which this model does not have."""
+    (a ``LocalFrame``), altitudes relative to home (frames 3/6) raised by ``home_alt_m``, AMSL
+    ones (0/5) taken as the DEM datum, terrain ones (10/11) kept above terrain (``NavItem.terrain``:
+    the navigator needs the autopilot's terrain). Items the AUTO model does not fly are refused, naming them."""
     out: list[NavItem] = []
     for seq, item in enumerate(items, start=1):
         cmd, fr, prm = int(item.command), int(item.frame), item.params
@@ -456,15 +557,16 @@ def nav_items(items: Sequence, frame, home_alt_m: float) -> list[NavItem]:
                                      "(WAYPOINT, TAKEOFF, LAND, RTL, DO_CHANGE_SPEED)")
         if fr in _RELATIVE_FRAMES:
             alt = float(prm[6]) + home_alt_m
-        elif fr in _AMSL_FRAMES:
+        elif fr in _AMSL_FRAMES or fr in _TERRAIN_FRAMES:
             alt = float(prm[6])
         else:
             raise ConfigurationError(f"mission item {seq}: frame {fr} is not flown by the AUTO model "
-                                     "(relative to home 3/6 or AMSL 0/5; terrain frames need AP_Terrain)")
+                                     "(relative to home 3/6, AMSL 0/5, above terrain 10/11)")
+        terrain = fr in _TERRAIN_FRAMES
         lat, lon = float(prm[4]), float(prm[5])
         if lat == 0.0 and lon == 0.0 or math.isnan(lat) or math.isnan(lon):
-            out.append(NavItem(seq, cmd, None, alt))
+            out.append(NavItem(seq, cmd, None, alt, terrain=terrain))
         else:
             east, north = frame.to_local(lat, lon)
-            out.append(NavItem(seq, cmd, (float(east), float(north), alt), alt))
+            out.append(NavItem(seq, cmd, (float(east), float(north), alt), alt, terrain=terrain))
     return out
