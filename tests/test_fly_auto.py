@@ -117,9 +117,6 @@ def test_bad_plans_are_refused_before_anything_is_sent(tmp_path, terrain, planne
                 "--auto", "--speedup", str(SPEEDUP), "--log", str(tmp_path / "f.csv")]
         assert main(base + ["--plan", str(planned), "--max-items", "4"]) == 2
         assert "exceed the autopilot's storage of 4" in capsys.readouterr().err
-        terrain_frame = write_mission(tmp_path, [(0.0, 0.0), (100.0, 0.0)])  # frame 10 waypoints
-        assert main(base + ["--plan", str(terrain_frame)]) == 2
-        assert "above terrain" in capsys.readouterr().err
         assert main(base + ["--plan", str(tmp_path / "missing.plan")]) == 2
         assert emu.mission.uploads == 0 and not any("upload" in e for _, e in emu.events)
 

@@ -3,14 +3,19 @@
 ``fly_auto(terrain, plan, config)`` with a plan read from a file (``terrafollow plan``):
 
 1. before anything is sent: the plan's items (:func:`terrafollow.planning.items.items_from_mission`),
-   at most ``max_items`` with home (else ConfigurationError: bad input, nothing uploaded); terrain-
-   frame items are refused (terrafollow checks absolute heights against its DEM);
+   at most ``max_items`` with home (else ConfigurationError: bad input, nothing uploaded); waypoints
+   all in one kind of frame (terrain-frame ones, MAV_FRAME_GLOBAL_TERRAIN_ALT, or relative / AMSL);
 2. connect, read the parameters, the vehicle's home; the pre-flight check: every leg, sampled every
    2 m (``planning.check_legs``) with the heights the autopilot will fly (relative ones from the DEM
-   height at the vehicle's home), stays on the DEM and at least ``limits.min_clearance_m`` above the
-   conservative ground (exit 10 otherwise, nothing uploaded);
+   height at the vehicle's home; terrain-frame ones on ArduPilot's grid of its TERRAIN_SPACING,
+   ``planning.terrain_frame.check_terrain_legs``), stays on the DEM and at least
+   ``limits.min_clearance_m`` above the conservative ground (exit 10 otherwise, nothing uploaded);
+   a terrain-frame plan is refused when the autopilot has TERRAIN_ENABLE 0, and flies with the
+   terrain service (:mod:`~terrafollow.link.terrain_service`) answering its TERRAIN_REQUESTs from the DEM;
 3. upload over the mission protocol (:mod:`~terrafollow.link.mission_client`, with its retries),
-   read it back and compare (exit 14 on any difference or refusal, e.g. MAV_MISSION_NO_SPACE);
+   read it back and compare (exit 14 on any difference or refusal, e.g. MAV_MISSION_NO_SPACE); for a
+   terrain-frame plan, wait until the autopilot's grid covers the route and nothing is pending
+   (:mod:`~terrafollow.link.terrain_wait`, bounded; exit 10 naming what is missing);
 4. take over a vehicle flying in GUIDED, or with ``config.takeoff`` take off in GUIDED to the
    plan's take-off height (the same take-off as GUIDED flights), then switch to AUTO;
 5. every 0.2 s log a row (the CSV of GUIDED flights, same columns; ``reference_m`` is the planned
@@ -33,7 +38,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from terrafollow.errors import ConfigurationError, LinkError
+from terrafollow.errors import ConfigurationError, LinkError, TerrafollowError
 from terrafollow.control import Route
 from terrafollow.geodesy import LocalFrame
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, vehicle_params_from_autopilot
@@ -49,8 +54,12 @@ from terrafollow.link.session import Printer, Session, mode_name
 from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import Sample, SafetyStop, Supervisor
 from terrafollow.link.takeoff import take_off
+from terrafollow.link.terrain_service import attach_to_session
+from terrafollow.link.terrain_wait import wait_bound_s, wait_for_terrain
 from terrafollow.link.watchdog import ProgressWatchdog, progress_bound_s
 from terrafollow.planning import DEFAULT_MAX_ITEMS, PlanError, check_legs
+from terrafollow.planning.terrain_frame import check_terrain_legs
+from terrafollow.terrain.ap_grid import GridOffset, dem_sampler
 from terrafollow.planning.items import MAV_FRAME_GLOBAL_TERRAIN_ALT, items_from_mission
 from terrafollow.vehicle import max_level_speed_mps
 from terrafollow.planning.planner import (
@@ -62,16 +71,18 @@ AUTO = COPTER_MODES["AUTO"]
 BRAKE = COPTER_MODES["BRAKE"]
 LOITER = COPTER_MODES["LOITER"]
 _RELATIVE_FRAMES = (MAV_FRAME_GLOBAL_RELATIVE_ALT, 6)
+_TERRAIN_FRAMES = (MAV_FRAME_GLOBAL_TERRAIN_ALT, 11)
 
 
 def plan_items(mission, max_items: int = DEFAULT_MAX_ITEMS):
     """The items to upload for a planned mission; ConfigurationError for what AUTO cannot be given."""
     items = items_from_mission(mission)
-    for seq, item in enumerate(items, start=1):
-        if item.frame in (MAV_FRAME_GLOBAL_TERRAIN_ALT, 11):
-            raise ConfigurationError(f"{mission.path}: {item.source} is above terrain (frame {item.frame}): "
-                                     "terrafollow checks absolute heights against its DEM; plan the mission with "
-                                     "`terrafollow plan` (relative or AMSL frame) first")
+    wps = [it for it in items if it.command == MAV_CMD_NAV_WAYPOINT]
+    if len({it.frame in _TERRAIN_FRAMES for it in wps}) > 1:
+        first = next(it for it in wps if it.frame in _TERRAIN_FRAMES)
+        raise ConfigurationError(f"{mission.path}: {first.source} is above terrain (frame {first.frame}) but other "
+                                 "waypoints are not: fly --auto checks a plan in one frame (plan it with "
+                                 "`terrafollow plan --frame terrain`, relative or amsl)")
     if len(items) + 1 > max_items:
         raise ConfigurationError(f"{mission.path}: {len(items) + 1} mission items (home included) exceed the "
                                  f"autopilot's storage of {max_items} (--max-items; it depends on the board)")
@@ -99,6 +110,9 @@ class _AutoFlight:
         self.wp_seqs = [seq for seq, it in enumerate(items, start=1) if it.command == MAV_CMD_NAV_WAYPOINT]
         self.end_seq = next((seq for seq, it in enumerate(items, start=1)
                              if it.command in (MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND)), None)
+        self.terrain_frame = any(items[seq - 1].frame in _TERRAIN_FRAMES for seq in self.wp_seqs)
+        self.grid = None            # ArduPilot's terrain offset on the DEM, for a terrain-frame plan
+        self.spacing_m = 0
 
     def run(self) -> FlyResult:
         code, reason = run_flight(self, self._fly, "terrafollow fly --auto")
@@ -125,6 +139,8 @@ class _AutoFlight:
             raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"home {lat:.7f}, {lon:.7f} has no DEM height: {exc}") from None
         self.out(f"home {lat:.7f}, {lon:.7f}: DEM ground {self.ground_home_m:.1f} m (relative heights of the plan "
                  f"are above it), autopilot home altitude {alt:.1f} m AMSL")
+        if self.terrain_frame:
+            self._terrain_set_up(lat, lon)
         self._preflight()
         self.out(f"uploading {len(self.items)} mission items (+ home)")
         acked = self.client.upload(self.items, (lat, lon, self.ground_home_m))
@@ -135,8 +151,30 @@ class _AutoFlight:
             raise LinkError(("mission upload not acknowledged and " if not acked else "")
                             + "mission read back differs from the upload: " + "; ".join(diff[:3]))
         self.out(f"mission uploaded and verified ({len(self.items)} items)")
+        if self.terrain_frame:
+            bound = wait_bound_s(self.wp_lat, self.wp_lon, self.spacing_m, cfg.terrain_budget_bytes_per_s)
+            wait_for_terrain(s, self.terrain_service, self.wp_lat, self.wp_lon, self.spacing_m, bound, self.out)
         self.recorder.open(cfg.log_path)
         self._enter_auto()
+
+    def _terrain_set_up(self, lat: float, lon: float) -> None:
+        """A terrain-frame plan: the autopilot's TERRAIN_ENABLE and TERRAIN_SPACING, the terrain service,
+        and ArduPilot's grid on the DEM for the checks and the logged reference."""
+        s = self.session
+        s.read_params(("TERRAIN_ENABLE", "TERRAIN_SPACING"))
+        if s.tel.params.get("TERRAIN_ENABLE", 1.0) == 0.0:
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED, "the plan's waypoints are above terrain (frame 10) but the autopilot "
+                                                     "has TERRAIN_ENABLE=0: it would fly them without terrain data (terrain "
+                                                     "failsafe); set TERRAIN_ENABLE=1 and reboot it, or plan relative to home")
+        self.spacing_m = int(s.tel.params.get("TERRAIN_SPACING", ARDUCOPTER_DEFAULTS["TERRAIN_SPACING"]))
+        if self.terrain_service is None:
+            self.out("terrain-frame plan: serving the autopilot's terrain from the DEM (as --serve-terrain)")
+            self.terrain_service = attach_to_session(s, self.terrain, self.config.terrain_budget_bytes_per_s, self.out)
+        try:
+            self.grid = GridOffset(dem_sampler(self.terrain), self.spacing_m, (lat, lon, self.ground_home_m),
+                                   lambda e, n: self.frame.to_geodetic(e, n))
+        except TerrafollowError as exc:
+            raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"home {lat:.7f}, {lon:.7f}: {exc}") from None
 
     def _absolute(self, item) -> float:
         return float(item.params[6]) + (self.ground_home_m if item.frame in _RELATIVE_FRAMES else 0.0)
@@ -147,10 +185,16 @@ class _AutoFlight:
             raise FlightStop(EXIT_PREFLIGHT_REFUSED, "the plan has fewer than two waypoints")
         lat = np.array([w.params[4] for w in wps])
         lon = np.array([w.params[5] for w in wps])
+        self.wp_lat, self.wp_lon = lat, lon
         self.wp_alt = np.array([self._absolute(w) for w in wps])
         self.wp_en = np.column_stack(self.frame.to_local(lat, lon))
         try:
-            c = check_legs(self.terrain, lat, lon, self.wp_alt, 0.0)
+            if self.terrain_frame:
+                home = self.session.tel.home
+                c = check_terrain_legs(self.terrain, lat, lon, self.wp_alt, 0.0, self.spacing_m,
+                                       (home[0], home[1], self.ground_home_m))
+            else:
+                c = check_legs(self.terrain, lat, lon, self.wp_alt, 0.0)
         except PlanError as exc:
             raise FlightStop(EXIT_PREFLIGHT_REFUSED, f"pre-flight check refused the plan: {exc}") from None
         need = self.config.limits.min_clearance_m
@@ -174,7 +218,8 @@ class _AutoFlight:
                 raise FlightStop(EXIT_PREFLIGHT_REFUSED, "vehicle is on the ground: use --takeoff, or take off and "
                                                          "switch to GUIDED first")
             takeoff = next((it for it in self.items if it.command == MAV_CMD_NAV_TAKEOFF), None)
-            height = float(takeoff.params[6]) if takeoff is not None else float(self.wp_alt[0] - self.ground_home_m)
+            first = self.wp_alt[0] + (self.grid(*self.wp_en[0]) if self.grid is not None else 0.0)
+            height = float(takeoff.params[6]) if takeoff is not None else float(first - self.ground_home_m)
             take_off(s, replace(cfg, controller=replace(cfg.controller, target_agl_m=height)))
         s.set_mode(AUTO)
         self.out("mode AUTO: flying the plan")
@@ -200,7 +245,11 @@ class _AutoFlight:
         n2 = float(d @ d)
         f = 0.0 if n2 == 0 else float(np.clip(((east - a[0]) * d[0] + (north - a[1]) * d[1]) / n2, 0.0, 1.0))
         cross = 0.0 if n2 == 0 else float((d[0] * (north - a[1]) - d[1] * (east - a[0])) / math.sqrt(n2))
-        return float(self.wp_alt[k - 1] + f * (self.wp_alt[k] - self.wp_alt[k - 1])), cross
+        ref = float(self.wp_alt[k - 1] + f * (self.wp_alt[k] - self.wp_alt[k - 1]))
+        if self.grid is not None:   # above ArduPilot's grid (on the DEM) under the vehicle
+            offset = self.grid(east, north)
+            ref = ref + offset if offset is not None else math.nan
+        return ref, cross
 
     def _done(self) -> str | None:
         reached = set(self.client.reached)

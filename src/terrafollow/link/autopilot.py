@@ -32,6 +32,8 @@ ARDUCOPTER_DEFAULTS: dict[str, float] = {
     "DISARM_DELAY": 10.0,       # s
     "BATT_CAPACITY": 5000.0,    # mAh
     "BATT_LOW_VOLT": 14.0,      # V (4S)
+    "TERRAIN_ENABLE": 1.0,      # AP_Terrain on (ArduCopter's default)
+    "TERRAIN_SPACING": 100.0,   # m, AP_Terrain grid spacing
 }
 
 # Parameters ``fly`` reads to configure its prediction and pre-flight check.

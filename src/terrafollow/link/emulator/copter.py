@@ -58,7 +58,9 @@ class EmulatedCopter:
         self._ground_fn = ground
         self._last_ground_m = float(config.home_alt_m)
         self._off_dem = False
-        self.params: dict[str, float] = {**ARDUCOPTER_DEFAULTS, **config.params}
+        spacing = config.terrain_spacing_m
+        self.params: dict[str, float] = {**ARDUCOPTER_DEFAULTS, "TERRAIN_ENABLE": float(spacing is not None),
+                                         "TERRAIN_SPACING": float(spacing or 100), **config.params}
         self.truth: list[TruthSample] = []
         self.events: list[tuple[float, str]] = []
         self.t_s = 0.0
@@ -78,6 +80,7 @@ class EmulatedCopter:
         self._energy_offset_j = 0.0
         self.mode_drivers: dict[str, ModeDriver] = {"GUIDED": self._guided, "LAND": self._land, "RTL": self._rtl}
         self.mode_checks: dict[str, Callable[[], str | None]] = {}  # mode name -> why entering it is refused
+        self.arm_checks: list[Callable[[], str | None]] = []  # pre-arm checks: the STATUSTEXT refusing arming, or None
         self._make_vehicle(np.array([0.0, 0.0, config.home_alt_m]))
         if config.airborne_agl_m is not None:
             self._make_vehicle(np.array([0.0, 0.0, config.home_alt_m + config.airborne_agl_m]))

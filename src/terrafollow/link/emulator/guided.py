@@ -56,6 +56,10 @@ class GuidedCommands:
                 w.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
                 w.ack(command, mavlink.MAV_RESULT_FAILED)
                 c.event("arming refused: pre-arm checks")
+            elif any(check() for check in c.arm_checks):
+                w.statustext(mavlink.MAV_SEVERITY_CRITICAL, next(filter(None, (check() for check in c.arm_checks))))
+                w.ack(command, mavlink.MAV_RESULT_FAILED)
+                c.event("arming refused: pre-arm checks")
             elif c.mode not in _ARMABLE_MODES:
                 w.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
                 w.ack(command, mavlink.MAV_RESULT_FAILED)

@@ -20,6 +20,9 @@ navigator as ``simulate --auto``) from the current item, with the autopilot's WP
 Entering AUTO is refused without a mission, and when landed unless the first navigation item is a
 TAKEOFF ("Auto: Missing Takeoff Cmd"). Entering AUTO starts the fault clock if no GUIDED setpoint
 has. A LAND (or RTL) item ends disarmed on the ground; after the last item the vehicle holds position.
+Terrain-frame items are flown on the emulated AP_Terrain grid (``terrain_height``, filled over
+MAVLink by the ground station); 5 s without terrain data there is ArduCopter's terrain failsafe:
+"Failsafe: Terrain data missing" and RTL.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from terrafollow.vehicle.wpnav import (
 REQUEST_RETRY_S = 1.0
 UPLOAD_TIMEOUT_S = 8.0
 CURRENT_INTERVAL_S = 1.0
+TERRAIN_TIMEOUT_S = 5.0
 _NAV_COMMANDS = frozenset({16, 17, 18, 19, 20, 21, 22, 31, 82, 84, 85, 93})
 
 
@@ -79,6 +83,7 @@ class MissionProtocol:
         self._last_current_t = -math.inf
         self._sent_current = -1
         self.uploads = 0
+        self.terrain_height = lambda lat, lon: None  # AP_Terrain's height_amsl (TerrainProtocol sets it)
         self._peer = (255, 0)  # (system, component) of the station in the last exchange
         self._uploader = (255, 0)  # the station uploading now
 
@@ -254,12 +259,19 @@ class MissionProtocol:
             return
         items = [it for it in items if it.seq >= self.current_seq]
         self._nav = WaypointNavigator(items, self._nav_params, c.position_m.copy(), c.home_enu.copy(),
-                                      ground=c.ground_m, lead_s=response_lead_s(vehicle))
+                                      ground=c.ground_m, lead_s=response_lead_s(vehicle), terrain=self._terrain_offset)
         self._nav_t0 = c.t_s
         self._reached: set[int] = set()
         if c.setpoint_t0 is None:
             c.setpoint_t0 = c.t_s
         c.event(f"AUTO from mission item {self.current_seq}")
+
+    def _terrain_offset(self, east_m: float, north_m: float) -> float | None:
+        """AC_WPNav's terrain offset from AP_Terrain's grid: home altitude + the grid's rise from home (None without data)."""
+        c = self.copter
+        here = self.terrain_height(*(float(v) for v in c.frame.to_geodetic(east_m, north_m)))
+        home = self.terrain_height(*(float(v) for v in c.frame.to_geodetic(c.home_enu[0], c.home_enu[1])))
+        return None if here is None or home is None else float(c.home_enu[2]) + here - home
 
     def _auto(self, pos: np.ndarray) -> None:
         c = self.copter
@@ -271,6 +283,11 @@ class MissionProtocol:
             if self._nav is None:
                 return
         target = self._nav.update(c.t_s - self._nav_t0, pos)
+        if self._nav.terrain_missing_s > TERRAIN_TIMEOUT_S:   # ArduCopter's terrain failsafe (FS_TERRAIN_TIMEOUT_MS)
+            self.wire.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: Terrain data missing")
+            c.event("terrain data missing for 5 s in AUTO: RTL")
+            c.set_mode("RTL", "terrain failsafe")
+            return
         for seq in target.reached:
             if seq in self._reached:
                 continue  # RTL is flown as climb, return and land: one item, reached once

@@ -6,7 +6,9 @@ MSG_TERRAIN_REPORT slots; MAV_CMD_SET_MESSAGE_INTERVAL changes them); ``AP_Terra
 once a vehicle second; TERRAIN_DATA and TERRAIN_CHECK are handled as they come. The waypoints whose
 terrain is prefetched are the NAV_WAYPOINT / NAV_SPLINE_WAYPOINT items of the mission uploaded to the
 emulator (``MissionProtocol``; a new upload or a clear restarts the check, as ArduPilot's
-``last_change_time_ms``), and before any upload ``EmulatorConfig.terrain_mission``.
+``last_change_time_ms``), and before any upload ``EmulatorConfig.terrain_mission``. AUTO flies
+terrain-frame items on this grid (``MissionProtocol.terrain_height``), and arming is refused
+("PreArm: waiting for terrain data") while a mission with terrain-frame items lacks terrain.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from terrafollow.link.mav import mavlink
 
 _UPDATE_INTERVAL_S = 1.0
 _WAYPOINT_COMMANDS = (16, 82)   # MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_SPLINE_WAYPOINT (TerrainMission.cpp)
+_TERRAIN_FRAMES = (10, 11)      # MAV_FRAME_GLOBAL_TERRAIN_ALT(_INT)
 
 
 class TerrainProtocol:
@@ -37,6 +40,20 @@ class TerrainProtocol:
         self.model.home = (copter.config.home_lat_deg, copter.config.home_lon_deg)
         self.model.set_mission(list(initial_mission))
         self._next_update_s = 0.0
+        missions.terrain_height = self.model.height_amsl
+        copter.arm_checks.append(self._prearm)
+
+    def _prearm(self) -> str | None:
+        """``AP_Terrain::pre_arm_checks`` for a mission with terrain-frame items: nothing pending, home's and the
+        vehicle's heights known, every waypoint's terrain found."""
+        if not any(it.frame in _TERRAIN_FRAMES for it in self.missions.items):
+            return None
+        lat, lon, _ = self._where()
+        m = self.model
+        if (m.statistics()[0] > 0 or not m.mission_checked or m.height_amsl(lat, lon) is None
+                or m.height_amsl(*m.home) is None):
+            return "PreArm: waiting for terrain data"
+        return None
 
     def install(self, dispatcher: Dispatcher) -> None:
         dispatcher.on_message("TERRAIN_DATA", self._message)
