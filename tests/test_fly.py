@@ -216,7 +216,7 @@ def test_takeoff_waits_for_prearm_then_lands_via_the_cli(tmp_path, terrain, shor
     assert simulated == pytest.approx(recorded, rel=0.1)     # the emulator flies the same vehicle model
 
 
-def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_position(tmp_path):
+def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_position(tmp_path, monkeypatch):
     """Issue 8: at Mulhacén's 2506 m home the lean-limited top speed is ~11.3 m/s (thinner air), not
     the sea-level 10.0 m/s; the autopilot reports altitude 0 until its EKF has a position (SITL ~10 s)."""
     from conftest import shared_file
@@ -234,6 +234,14 @@ def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_positio
         seen.append(limits.speed_mps)
         return check_mission(terrain, mission, limits, vehicle)
 
+    # the controller is built (numba kernels compiled or loaded) and stepped once before the vehicle is armed
+    from terrafollow.control.terrain_following import TerrainFollowingController
+    from terrafollow.link.emulator.guided import GuidedCommands
+
+    calls: list[str] = []
+    step, arm = TerrainFollowingController.step, GuidedCommands._arm_disarm
+    monkeypatch.setattr(TerrainFollowingController, "step", lambda self, obs: calls.append("step") or step(self, obs))
+    monkeypatch.setattr(GuidedCommands, "_arm_disarm", lambda self, c, p: calls.append("arm") or arm(self, c, p))
     fast = ControllerParams(target_agl_m=AGL_M, max_v_hor_mps=15.0, steering="leg")
     with Terrain.open([shared_file("dem", "N37W004.hgt")]) as terrain:
         result, emu, _, lines = run_flight(
@@ -249,6 +257,7 @@ def test_speed_cap_uses_the_altitude_the_autopilot_reports_once_it_has_a_positio
     assert seen == [pytest.approx(result.commanded_speed_mps)]  # the pre-flight check judged the same speed
     assert emu.setpoints_received > 0
     assert any("waiting for the autopilot's position estimate" in line for line in lines)
+    assert "arm" in calls and calls.index("step") < calls.index("arm")
 
 
 def test_pilot_takeover_stops_commands_within_one_period(tmp_path, terrain, two_legs):

@@ -101,6 +101,7 @@ class _Flight:
         s.wait_position_estimate(cfg.arm_timeout_s)
         self._configure_from_vehicle()
         self._preflight()
+        self.ctrl = self._warm_controller()
         enter_flight(s, cfg, self.limits)
         self._home()
         self.recorder.open(cfg.log_path)
@@ -229,8 +230,20 @@ class _Flight:
                 v_up_mps=float(row["v_up_mps"]), link_age_s=float(row["telemetry_age_s"]), state=str(row["state"]),
                 detail="stopped to climb/descend" if row.get("horizontal_stop") else str(row.get("limit", ""))))
 
-    def _control_loop(self) -> None:
+    def _warm_controller(self):
+        """The flight's controller, built and stepped once at the first waypoint (then reset) before arming:
+        numba compiles or loads its kernels, and the preview controller plans, on a cold cache for ~10 s,
+        which in the loop would stall the first periods after take-off."""
         ctrl = self._controller(self.route)
+        east, north = (np.array([v]) for v in self.route.waypoints_m[0][:2])
+        ground, _ = self.terrain.local_ground(self.frame)(east, north)
+        agl = float(np.max(np.asarray(self.controller_params.target_agl_m, float)))
+        ctrl.step(Observation(east, north, np.asarray(ground, float) + agl))
+        ctrl.reset()
+        return ctrl
+
+    def _control_loop(self) -> None:
+        ctrl = self.ctrl
         sup = self.supervisor = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
         watchdog = ProgressWatchdog(self.route, self._progress_bound_s())
         sup.checks += [watchdog.ground_contact, watchdog.on_ground]

@@ -29,7 +29,8 @@ What it reproduces from AC_WPNav / SCurve (ArduCopter 4.x):
   update_pos_offset_z`` does (jerk-limited towards it within WPNAV_SPEED_UP/DN, WPNAV_ACCEL_Z,
   PSC_JERK_Z); while the vehicle is more than half WPNAV_TER_MARGIN (10 m) off the unshaped target
   the leg's progress slows (``pos_offset_z_scaler``, through a jerk-limited speed scale as
-  AC_WPNav's ``vel_scaler_dt``; here on terrain-frame legs only). A change of frame between legs
+  AC_WPNav's ``vel_scaler_dt``, here at :data:`SCALE_ACCEL_FRACTION` of its limits and on
+  terrain-frame legs only). A change of frame between legs
   converts the leg's origin with the terrain offset there and ends the corner blend (AC_WPNav only
   blends legs of one frame). Without terrain data the target stops advancing
   (``terrain_missing_s`` counts how long: ArduCopter's terrain failsafe acts after 5 s).
@@ -59,6 +60,13 @@ NAV_TAKEOFF = 22
 DO_CHANGE_SPEED = 178
 
 Vector = NDArray[np.float64]
+SCALE_ACCEL_FRACTION = 0.5
+"""The terrain-margin slow-down is shaped at this fraction of WPNAV_ACCEL and PSC_JERK_XY. AC_WPNav shapes it
+at the full values, which ArduCopter's position controller follows with lean authority to spare; the
+vehicle model follows velocity commands within WPNAV_ACCEL itself, and at the full values lags into a
+limit cycle (+-40 m on Mulhacen's north face). At half, ``simulate --auto`` of the SITL recording
+``mulhacen_ardupilot_native_default``'s mission gives AGL error mean -0.26 m, std 7.60 m, p99 15.0 m, min
+AGL 17.8 m, max 58.4 m, 1134 s against the recording's -1.27, 7.73, 14.4, 18.3, 54.5 m, 1146 s."""
 
 
 @dataclass(frozen=True)
@@ -485,8 +493,9 @@ class WaypointNavigator:
         sv, sa = self._scale
         speed = max(self.speed, 1e-6)
         sv += sa * dt
-        sa = shape_vel_accel(SCALAR_OPS, scale * speed, sv * speed, sa * speed, -p.accel_mps2, p.accel_mps2,
-                             p.jerk_xy_mps3, dt) / speed
+        accel = SCALE_ACCEL_FRACTION * p.accel_mps2
+        sa = shape_vel_accel(SCALAR_OPS, scale * speed, sv * speed, sa * speed, -accel, accel,
+                             SCALE_ACCEL_FRACTION * p.jerk_xy_mps3, dt) / speed
         sv = min(max(sv, 0.0), 1.0)
         self._scale = [sv, sa]
         self._lag_s += dt * (1.0 - sv)
