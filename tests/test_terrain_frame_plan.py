@@ -77,9 +77,12 @@ def test_a_ridge_between_grid_points_gets_waypoints_flat_ground_none(ridge_dem):
     assert np.abs(_flown_agl(ridge_dem, flat) - 40.0).max() < 0.6   # whole-metre grid heights only
     crossing = plan_mission(ridge_dem, _route(ridge_dem, 1000.0, 3000.0), p)
     # the source route alone, flown on the 100 m grid, would cut the ridge far below the wanted height
-    bare = plan_mission(ridge_dem, _route(ridge_dem, 1000.0, 3000.0), PlanParams(agl_m=40.0, tolerance_m=50.0,
-                                                                                  frame="terrain"))
+    bare_params = PlanParams(agl_m=40.0, tolerance_m=50.0, frame="terrain", min_clearance_m=0.0)
+    bare = plan_mission(ridge_dem, _route(ridge_dem, 1000.0, 3000.0), bare_params)
     assert bare.n_waypoints == 2 and _flown_agl(ridge_dem, bare).min() < 40.0 - 0.5 * RIDGE_HEIGHT_M
+    with pytest.raises(PlanError, match="below the 5 m minimum"):   # with the default clearance it is refused
+        plan_mission(ridge_dem, _route(ridge_dem, 1000.0, 3000.0), PlanParams(agl_m=40.0, tolerance_m=50.0,
+                                                                               frame="terrain"))
     added = crossing.n_waypoints - 2
     assert 1 <= added <= 6
     frame = LocalFrame(float(crossing.waypoint_lat_deg[0]), float(crossing.waypoint_lon_deg[0]))
@@ -135,7 +138,7 @@ def test_simulate_auto_flies_the_grid_within_the_ridge_threshold(ridge_dem, tmp_
 
     for tolerance, bound_below in ((5.0, 5.0 + 0.5 + 1.5), (50.0, None)):
         planned = plan_mission(ridge_dem, _route(ridge_dem, 1500.0, 2600.0),
-                               PlanParams(agl_m=40.0, tolerance_m=tolerance, frame="terrain"))
+                               PlanParams(agl_m=40.0, tolerance_m=tolerance, frame="terrain", min_clearance_m=0.0))
         result = simulate_auto(ridge_dem, load_mission(write_planned(planned, tmp_path / f"r{tolerance:g}.plan")), 40.0)
         assert result.completed
         log = result.log

@@ -68,6 +68,11 @@ def plan_terrain_frame(terrain, mission: Mission, p: PlanParams) -> PlannedMissi
     alt = np.round([q.alt_terrain_m for q in points], 2)
     home = take_off_point(terrain, mission)
     check = check_terrain_legs(terrain, lat, lon, alt, p.agl_m, spacing, home, p.gnss_error_m)
+    if check.min_clearance_m < p.min_clearance_m:
+        raise PlanError(f"{mission.path}: flown on the {spacing} m grid the route comes {check.min_clearance_m:.1f} m above "
+                        f"the conservative ground (within the {p.gnss_error_m:g} m GNSS error) at "
+                        f"{check.min_clearance_distance_m:.0f} m along it, below the {p.min_clearance_m:g} m minimum: "
+                        "fly higher or plan for a finer --terrain-spacing")
     z, _ = flown_height_m(dem_sampler(terrain), lat, lon, alt, spacing, home)
     ground = np.asarray(terrain.heights_m(lat, lon), float)
     distance = sample_route(lat, lon, 1e9).waypoint_distance_m
