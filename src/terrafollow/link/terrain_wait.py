@@ -35,7 +35,8 @@ def wait_bound_s(lat_deg, lon_deg, spacing_m: int, budget_bytes_per_s: float) ->
     8 neighbours the autopilot also loads) is asked for once every 2 s and its 56 blocks cost 55 bytes each."""
     from terrafollow.link.terrain_service import TERRAIN_DATA_FRAME_BYTES
 
-    pos = grid_position(lat_deg, lon_deg, spacing_m)
+    lat, lon, _ = route_checkpoints(lat_deg, lon_deg, spacing_m)
+    pos = grid_position(lat, lon, spacing_m)
     grids = len({(int(a), int(b), int(x) // 24, int(y) // 28)
                  for a, b, x, y in zip(pos.ref_lat_e7, pos.ref_lon_e7, pos.node_x, pos.node_y)}) + 8
     return 30.0 + 2.0 * grids * (2.0 + BLOCKS_PER_GRID * TERRAIN_DATA_FRAME_BYTES / budget_bytes_per_s)
