@@ -126,7 +126,8 @@ def modes_experiment(terrain: Terrain, mission: Mission, agl_m: float, speed_mps
         with TemporaryDirectory() as tmp:
             folder = Path(workdir) if workdir is not None else Path(tmp)
             flown = load_mission(write_planned(planned, folder / f"plan-{tol:g}m.plan"))
-        result = simulate_auto(terrain, flown, agl_m, vehicle, nav=nav, seed=seed)
+        result = simulate_auto(terrain, flown, agl_m, vehicle, nav=nav, seed=seed,
+                               terrain_spacing_m=base.terrain_spacing_m)
         rows.append(_row(mission, mode, result, agl_m, tol, planned.n_waypoints))
     return rows
 
