@@ -3,8 +3,9 @@
 ArduCopter refuses to arm a mission with terrain-frame items while AP_Terrain has blocks pending, or
 lacks the terrain at home, at the vehicle or around the waypoints ("PreArm: waiting for terrain
 data", ``AP_Terrain::pre_arm_checks``). :func:`wait_for_terrain` asks the autopilot for its terrain
-at points along the route (TERRAIN_CHECK every two grid spacings: each check also makes AP_Terrain
-load that point's grid, which it then requests from the terrain service) and returns once every
+at points along the route and around its waypoints where ArduPilot's mission check looks
+(TERRAIN_CHECK: each check also makes AP_Terrain load that point's grid, which it then requests
+from the terrain service) and returns once every
 point has terrain (its TERRAIN_REPORT has a spacing) and a later TERRAIN_REPORT says nothing is
 pending. Past ``timeout_s`` (vehicle seconds) it refuses the flight, naming what is missing: the
 first point still without terrain and how many blocks the service could not send (outside the DEM).
@@ -18,16 +19,31 @@ import numpy as np
 
 from terrafollow.analysis.profile import sample_route
 from terrafollow.link.outcome import EXIT_PREFLIGHT_REFUSED, FlightStop
-from terrafollow.terrain.ap_grid import BLOCKS_PER_GRID, grid_position
+from terrafollow.terrain.ap_grid import BLOCKS_PER_GRID, grid_position, offset_latlng
 
+MISSION_POINT_DISTANCE = 10   # grid spacings: TerrainMission.cpp's look-ups around each waypoint
 RECHECK_S = 2.0          # a check unanswered (or answered without terrain) is sent again after this long
 CHECKS_PER_PUMP = 4      # TERRAIN_CHECKs sent per loop turn, to spare the link
 
 
-def route_checkpoints(lat_deg, lon_deg, spacing_m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points every two grid spacings along the route (and its waypoints): (lat, lon, distance along it)."""
-    s = sample_route(np.asarray(lat_deg, float), np.asarray(lon_deg, float), 2.0 * spacing_m)
-    return s.lat_deg, s.lon_deg, s.distance_m
+def route_checkpoints(lat_deg, lon_deg, spacing_m: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Points every two grid spacings along the route (and its waypoints), then the four points ArduPilot's
+    mission check looks up around each waypoint (``TerrainMission.cpp``: 10 spacings away at 45, 135,
+    225, 315 deg): (lat, lon, where each is, in words)."""
+    lat, lon = np.asarray(lat_deg, float), np.asarray(lon_deg, float)
+    s = sample_route(lat, lon, 2.0 * spacing_m)
+    out_lat, out_lon = list(s.lat_deg), list(s.lon_deg)
+    where = [f"{d:.0f} m along the route" for d in s.distance_m]
+    d = MISSION_POINT_DISTANCE * spacing_m
+    for la, lo, along in zip(lat, lon, s.waypoint_distance_m):
+        for bearing in (45.0, 135.0, 225.0, 315.0):
+            b = math.radians(bearing)
+            a, o = offset_latlng(int(round(la * 1e7)), int(round(lo * 1e7)), math.cos(b) * d, math.sin(b) * d)
+            out_lat.append(a * 1e-7)
+            out_lon.append(o * 1e-7)
+            where.append(f"{d:.0f} m from the waypoint {along:.0f} m along the route, where ArduPilot's mission "
+                         "check looks")
+    return np.array(out_lat), np.array(out_lon), where
 
 
 def wait_bound_s(lat_deg, lon_deg, spacing_m: int, budget_bytes_per_s: float) -> float:
@@ -60,8 +76,8 @@ def wait_for_terrain(session, service, lat_deg, lon_deg, spacing_m: int, timeout
         state["pending"] = int(msg.pending)
         state["after_all"] = all(has_terrain.values())
 
-    out(f"terrain: waiting for the autopilot's {spacing_m} m grid along the route ({len(keys)} points checked, "
-        f"up to {timeout_s:.0f} s)")
+    out(f"terrain: waiting for the autopilot's {spacing_m} m grid along the route and around its waypoints "
+        f"({len(keys)} points checked, up to {timeout_s:.0f} s)")
     session.listeners.append(listen)
     t0 = session.now()
     try:
@@ -90,8 +106,8 @@ def _refusal(service, has_terrain, keys, along, pending, timeout_s: float) -> st
         parts.append(f"{pending} blocks pending")
     if missing:
         i = missing[0]
-        parts.append(f"no terrain at lat {keys[i][0] * 1e-7:.6f}, lon {keys[i][1] * 1e-7:.6f} ({along[i]:.0f} m along the "
-                     f"route; {len(missing)} of {len(keys)} points checked)")
+        parts.append(f"no terrain at lat {keys[i][0] * 1e-7:.6f}, lon {keys[i][1] * 1e-7:.6f} ({along[i]}; "
+                     f"{len(missing)} of {len(keys)} points checked)")
     if service.stats.blocks_uncovered:
         parts.append(f"{service.stats.blocks_uncovered} blocks asked for lie outside the DEM and were not sent: the DEM "
                      "must cover ArduPilot's grids around the route (docs/flying.md)")
