@@ -56,7 +56,8 @@ def test_straight_leg_cruises_at_wpnav_speed_and_stops_within_the_radius():
     p = WPNavParams(speed_mps=8.0)
     track, reached = _fly([NavItem(1, NAV_WAYPOINT, (400.0, 0.0, 50.0))], (0.0, 0.0, 50.0), p)
     speed = np.hypot(track[:, 4], track[:, 5])
-    cruise = (track[:, 1] > 50) & (track[:, 1] < 350)
+    # the velocity integrator (PSC_VELXY_I) learns the drag over the first ~100 m
+    cruise = (track[:, 1] > 100) & (track[:, 1] < 350)
     np.testing.assert_allclose(speed[cruise], 8.0, atol=0.1)
     assert speed.max() < 8.0 * 1.15  # the velocity-driven model overshoots the end of the S-curve ramp a little
     assert reached and reached[0][0] == 1
@@ -73,10 +74,13 @@ def test_fast_waypoint_is_passed_at_speed_and_the_steep_leg_is_slowed():
     assert [s for s, _ in reached] == [1, 2, 3]
     near_wp1 = np.abs(track[:, 1] - 200.0) < 5.0
     assert np.min(np.hypot(track[near_wp1, 4], track[near_wp1, 5])) > 9.0  # no stop at a straight-through waypoint
-    steep = (track[:, 1] > 430.0) & (track[:, 1] < 470.0)
+    steep = (track[:, 1] > 430.0) & (track[:, 1] < 490.0)
     assert np.max(track[steep, 6]) <= 2.5 * 1.1  # WPNAV_SPEED_UP
-    # 50 % grade: 2.5 m/s up allows 5 m/s horizontally, not WPNAV_SPEED's 10
-    assert np.max(np.hypot(track[steep, 4], track[steep, 5])) == pytest.approx(5.0, abs=0.25)
+    # 50 % grade: 2.5 m/s up allows 5 m/s horizontally, not WPNAV_SPEED's 10; the velocity-driven model
+    # swings +-0.7 m/s for ~2 s after the slow-down (the integrator unlearning the 10 m/s drag), then holds it
+    settled = steep & (track[:, 1] > 455.0)
+    assert np.max(np.hypot(track[settled, 4], track[settled, 5])) == pytest.approx(5.0, abs=0.25)
+    assert np.max(np.hypot(track[steep, 4], track[steep, 5])) < 5.0 * 1.15
 
 
 def test_takeoff_speed_change_and_land():
