@@ -60,6 +60,17 @@ def test_mission_evaluator_scores_agl_error_and_time(short_cases):
     assert rows[1]["agl_rms_m"] > rows[0]["agl_rms_m"]
 
 
+def test_replicates_fly_independent_noise(short_cases):
+    """Replicate r flies the noise of seed + r: four replicates average four different flights."""
+    case = short_cases[:1]
+    key = f"{case[0].name}:agl_std_m"
+    singles = [evaluate_mission_chunk([dict(PAPER_CONFIG)], MissionSetup(cases=case, replicates=1, seed=k))[0][key]
+               for k in range(4)]
+    four = evaluate_mission_chunk([dict(PAPER_CONFIG)], MissionSetup(cases=case, replicates=4))[0][key]
+    assert max(singles) - min(singles) > 1e-3  # the noise moves the figure
+    assert four == pytest.approx(np.mean(singles), rel=1e-6)
+
+
 def test_lookahead_sweep_and_best(short_cases):
     grid = Grid.of(kp=[1.5], kd=[1.9], look_ahead_m=[0.0, 10.0, 40.0])
     result = mission_sweep(grid, MissionSetup(cases=short_cases[:1], replicates=1), workers=1, progress=False)

@@ -21,7 +21,8 @@ inf. A set's score is the mean over its cases.
 Sensor noise matters: the derivative term amplifies barometer noise (Kd * noise / Ts), so one
 flight's score is noisy. Each configuration is therefore flown by ``replicates`` vehicles with
 independent noise in the same batch (nearly free: the per-period cost hardly grows with N), and
-their figures are averaged.
+their figures are averaged. Replicate r of every configuration flies the noise of seed ``seed + r``
+(common random numbers across configurations; replicate 0 is ``simulate --seed SEED``).
 """
 
 from __future__ import annotations
@@ -239,7 +240,9 @@ def evaluate_case_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
     terrain = open_terrain(case.dem)
     params = batch_params(setup.controller, chunk, reps, case.target_agl_m, setup.score.max_v_hor_mps)
     try:
-        full = simulate_batch(terrain, mission, params, vehicle, n=n * reps, seed=setup.seed, record=False).summary
+        # one noise stream per replicate (a single seed would give every vehicle the same noise)
+        seeds = [setup.seed + r for _ in range(n) for r in range(reps)]
+        full = simulate_batch(terrain, mission, params, vehicle, n=n * reps, seed=seeds, record=False).summary
     except SimulationError as exc:
         raise TerrafollowError(f"mission case {case.name!r}: {exc}") from None
     s = _ReplicateMeans(full, n, reps)
