@@ -76,7 +76,7 @@ def run_scenario(key: str, out: Path) -> str:
     for r in adj.rows:
         a, b = spec["adjustment"][r.quantity]
         pdiff = "-" if a == 0 else f"{100 * (b - a) / a:+.2f}%"
-        odiff = "-" if r.without == 0 else f"{r.difference_pct:+.2f}%"
+        odiff = "-" if np.isnan(r.difference_pct) else f"{r.difference_pct:+.2f}%"
         unit = "kWh (sic)" if r.quantity == "Energy consumed" else r.unit
         lines.append(f"| {r.quantity} | {a} {unit} | {b} {unit} | {pdiff} | {r.without:.1f} {r.unit} | "
                      f"{r.with_:.1f} {r.unit} | {odiff} |")

@@ -70,3 +70,11 @@ def test_comparison_summary_reports_the_crash():
     assert "below the ground" in text and f"{contacts[0].distance_m:.0f} m along the route" in text
     row = next(line for line in text.splitlines() if line.startswith("horizontal distance"))
     assert row.split()[-2] == "+0.00%"
+
+
+def test_comparison_gives_no_percentage_of_a_near_zero_baseline():
+    # the altitude-holding flight over Mulhacen still climbs and sinks by a few centimetres in all
+    from terrafollow.analysis.summary import _diff
+
+    assert _diff("vertical_distance_m", 0.046, 2137.4) == "n/a"
+    assert _diff("flight_time_s", 561.8, 812.0) == "+44.54%"

@@ -156,5 +156,7 @@ def test_mulhacen_tables_have_the_papers_shape():
     # well over a kilometre (paper: 2100 m on its 2 m DEM), costing time and energy
     assert by["Vertical distance"].without < 20.0
     assert by["Vertical distance"].with_ > 1000.0
+    # a percentage of the centimetres the altitude-holding flight climbs and sinks means nothing
+    assert np.isnan(by["Vertical distance"].difference_pct)
     assert by["Flight time"].difference_pct > 5.0
     assert by["Energy consumed"].difference_pct > 5.0

@@ -71,8 +71,14 @@ class AdjustmentRow:
 
     @property
     def difference_pct(self) -> float:
-        """Relative change with adjustment, %; NaN where the baseline is 0."""
-        return float("nan") if self.without == 0 else 100.0 * (self.with_ - self.without) / self.without
+        """Relative change with adjustment, %; NaN where the baseline is 0 or below 1 % of the adjusted figure.
+
+        The vehicle holding its take-off altitude still climbs and sinks by centimetres (the body-frame
+        drag while it leans), and a percentage of that near-zero vertical distance says nothing.
+        """
+        if self.without == 0 or abs(self.without) < 0.01 * abs(self.with_):
+            return float("nan")
+        return 100.0 * (self.with_ - self.without) / self.without
 
 
 @dataclass(frozen=True)

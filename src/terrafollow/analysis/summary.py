@@ -48,6 +48,8 @@ def _diff(attr: str, a: float, b: float) -> str:
         return f"{b - a:+.3g}"
     if a == 0:
         return "-" if b == 0 else "n/a"
+    if abs(a) < 0.01 * abs(b):  # e.g. the centimetres an altitude-holding vehicle still climbs and sinks
+        return "n/a"
     return f"{100.0 * (b - a) / abs(a):+.2f}%"
 
 
