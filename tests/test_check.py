@@ -17,6 +17,8 @@ from terrafollow.errors import ConfigurationError
 from terrafollow.mission import AltitudeFrame, Mission, Waypoint, load_mission
 from terrafollow.safety import PreflightLimits, Severity, check_mission
 from terrafollow.terrain import Terrain
+from terrafollow.vehicle.aero import max_level_speed_mps
+from terrafollow.vehicle.params import VehicleParams
 
 # A 4 km x 3 km UTM 30N grid of 10 m cells south-west corner (500000, 4316000), near 39.0 N 3.0 W.
 # Bands of northing (local metres), each crossed west -> east by a test route:
@@ -251,3 +253,48 @@ def test_real_srtm_void_near_granada_is_refused():
     void = next(f for f in v.errors if f.code == "dem-void")
     # bilinear needs the void cell from one 3" cell (~74 m of longitude here) west of its centre
     assert -3.5492 - 0.00084 - 1e-4 <= void.lon_deg <= -3.5492
+
+
+def _fly_then_stop(command, alt_m, run_s=25.0, stop_s=10.0):
+    """The vehicle model commanded ``command`` (3,) for ``run_s`` then zero: (speed at the stop, m/s; distance
+    flown after it, m)."""
+    from terrafollow.vehicle import Multicopter
+
+    veh = Multicopter(VehicleParams(), [[0.0, 0.0, alt_m]])
+    while veh.time_s < run_s - 1e-9:
+        veh.set_velocity_command(np.array([command], float))
+        veh.advance(0.2)
+    v0, y0 = float(np.hypot(*veh.velocity_mps[0, :2])), float(veh.position_m[0, 1])
+    while veh.time_s < run_s + stop_s - 1e-9:
+        veh.set_velocity_command(np.zeros((1, 3)))
+        veh.advance(0.2)
+    return v0, float(veh.position_m[0, 1]) - y0
+
+
+@pytest.mark.parametrize("alt_m", [150.0, 3000.0])
+def test_stopping_distance_matches_the_vehicle_model(alt_m):
+    """The stopping bound's braking (control period + latency + attitude and velocity-loop lags, then
+    WPNAV_ACCEL jerk-limited) against the model braking from its top speed: within 5 %."""
+    from terrafollow.safety.preflight import _reaction
+
+    v0, flown = _fly_then_stop([0.0, 15.0, 0.0], alt_m)
+    stop = float(_reaction(v0, 5.0, PreflightLimits(), VehicleParams()).x_m[-1])
+    assert stop == pytest.approx(flown, rel=0.05)
+
+
+@pytest.mark.parametrize("alt_m", [150.0, 3000.0])
+def test_climbing_top_speed_is_the_vehicle_models(alt_m):
+    """Climbing at the stop threshold (4.5 m/s) the vehicle flies faster than level (the climb's thrust
+    pushes harder at the lean limit); the check's climb side uses that speed."""
+    from terrafollow.safety.preflight import climbing_top_speed_mps
+    from terrafollow.vehicle import Multicopter
+
+    veh = Multicopter(VehicleParams(), [[0.0, 0.0, alt_m]])
+    while veh.time_s < 30.0 - 1e-9:
+        veh.set_velocity_command(np.array([[0.0, 15.0, 4.5]]))
+        veh.advance(0.2)
+    flown = float(veh.velocity_mps[0, 1])
+    # the model climbed 130 m meanwhile into thinner air: its speed is the one 65 m up, on average
+    predicted = climbing_top_speed_mps(VehicleParams(), alt_m + 65.0, 4.5)
+    assert predicted == pytest.approx(flown, rel=0.02)
+    assert predicted > 1.15 * float(max_level_speed_mps(VehicleParams(), alt_m))

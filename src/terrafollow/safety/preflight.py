@@ -12,7 +12,8 @@ Checks
     reported, as outside the DEM or on a void.
 (b) **Climb and descent rates.** The ground profile (sampled every ``step_m``, slope taken over
     ``slope_window_m``) times the planned horizontal speed (capped at the vehicle's lean-limited
-    top speed, see (d)) gives the vertical rate the terrain demands. Where it exceeds
+    top speed, see (d); on climbs the top speed while climbing at the stop threshold, which the
+    climb's extra thrust raises) gives the vertical rate the terrain demands. Where it exceeds
     ``stop_fraction`` of the limit the paper's stop rule halts horizontal motion: a warning with
     the share of the route affected. The stop rule makes any slope flyable *once stopped*; two
     things it cannot undo are hard failures (errors), with ``min_clearance_m`` (default 5 m: the
@@ -24,8 +25,13 @@ Checks
     * ``terrain-too-steep``, a **stopping bound**: at every point the vehicle is assumed as low as
       the controller lets it be while still moving (reference minus ``stop_fraction * max_climb /
       kp``, the error at which the PD output reaches the stop threshold), starting from zero
-      vertical speed, reacting after one control period plus the attitude lag, braking at
-      ``WPNAV_ACCEL`` (jerk-limited) while climbing at ``WPNAV_ACCEL_Z`` up to the climb limit. The
+      vertical speed, from the top speed it can have while climbing, reacting after one control
+      period, the command latency, the attitude lag and the velocity loop's lag (1 / PSC_VELXY_P),
+      braking at ``WPNAV_ACCEL`` (jerk-limited) while climbing at ``WPNAV_ACCEL_Z`` up to the climb
+      limit. Against the vehicle model braking from 9.9-11.4 m/s (31.8-39.8 m from the command
+      on) this stopping distance, control period included, is 2-3 % shorter (without the velocity
+      loop's lag it was 17-19 % shorter); SITL's is longer still (41.5 m from 11.6 m/s, where this
+      gives 40.3 m): a margin, not a bound, which ``min_clearance_m`` covers. The
       conservative ground (highest bilinear DEM height within the GNSS error) along that stopping
       path must stay ``min_clearance_m`` below it.
 (c) **Legal ceiling.** The wanted AGL must be at most the ceiling (error otherwise; a warning
@@ -41,7 +47,10 @@ Checks
     warning saying which one is used.
 (d) **Speed.** A planned speed above ``max_level_speed_mps`` at the route's altitudes (the
     lean-limited top speed, lowest over the route's altitude range) is a warning: the command
-    will be capped; (b) and (c) use the capped speed.
+    will be capped; (b) and (c) use the capped speed, the climb side of (b) the top speed while
+    climbing at the stop threshold (the thrust that holds a 4.5 m/s climb also pushes harder
+    forward at the lean limit: 12.0 against 9.9 m/s level at 150 m AMSL, 13.5 against 11.4 m/s at
+    3000 m; ArduCopter SITL 13.9 m/s under a 5 m/s climb).
 
 The bounds in (b) and (c) assume the vertical stop rule of the controller
 (``stop_fraction < 1``); with ``stop_fraction = 1`` the clamped command never triggers it and
@@ -59,8 +68,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
-from terrafollow.vehicle.aero import max_level_speed_mps
-from terrafollow.vehicle.params import VehicleParams
+from terrafollow.vehicle.aero import air_density_kgpm3, drag_accel_mps2, max_level_speed_mps
+from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
+from terrafollow.vehicle.shaping import SCALAR_OPS
 
 # PreflightLimits is read to build `terrafollow check --help`: the geodesy (PROJ), mission (pymavlink)
 # and profile (matplotlib) modules are imported where a check runs.
@@ -334,7 +344,8 @@ class _Reaction:
 def _reaction(speed_mps: float, v_limit_mps: float, limits: PreflightLimits, vehicle: VehicleParams) -> _Reaction:
     """Brake from ``speed_mps`` (jerk-limited WPNAV_ACCEL) while accelerating vertically to ``v_limit_mps``."""
     a_h = vehicle.wpnav_accel_mps2
-    dead_h = (limits.period_s + vehicle.command_latency_s + vehicle.atc_input_tc_s
+    # the velocity loop (PSC_VELXY_P) leaves the vehicle 1 / P behind its shaped velocity target
+    dead_h = (limits.period_s + vehicle.command_latency_s + vehicle.atc_input_tc_s + 1.0 / vehicle.psc_velxy_p
               + a_h / (2.0 * vehicle.psc_jerk_xy_mps3))
     t_stop = dead_h + speed_mps / a_h
     t = np.linspace(0.0, t_stop, max(int(math.ceil(t_stop / 0.05)), 2) + 1)
@@ -347,6 +358,28 @@ def _reaction(speed_mps: float, v_limit_mps: float, limits: PreflightLimits, veh
     t_ramp = v_limit_mps / a_v
     z = np.where(w < t_ramp, 0.5 * a_v * w**2, 0.5 * a_v * t_ramp**2 + v_limit_mps * (w - t_ramp))
     return _Reaction(t, x, z)
+
+
+def climbing_top_speed_mps(vehicle: VehicleParams, alt_amsl_m: float, climb_mps: float) -> float:
+    """Top horizontal speed (m/s) at the lean limit while climbing steadily at ``climb_mps`` (m/s, < 0
+    descending) at ``alt_amsl_m`` (m): the vehicle model's steady state (``terrafollow.vehicle.aero``
+    drag in the body frame; AC_PosControl's lean limit g tan(ANGLE_MAX) on a thrust that also holds
+    the climb against its drag). ``climb_mps`` 0 gives ``max_level_speed_mps``."""
+    rho = float(air_density_kgpm3(alt_amsl_m, vehicle.air_temperature_c))
+    u_h = GRAVITY_MPS2 * math.tan(math.radians(vehicle.angle_max_deg))
+
+    def excess(v_mps: float) -> float:
+        u_z = 0.0
+        for _ in range(30):  # the thrust's vertical excess that holds the climb (a contraction)
+            g_x, _, g_z = drag_accel_mps2(SCALAR_OPS, vehicle, v_mps, 0.0, climb_mps, u_h, 0.0, u_z, rho)
+            u_z = -g_z
+        return u_h * (1.0 + u_z / GRAVITY_MPS2) + g_x
+
+    lo, hi = 0.0, 60.0
+    for _ in range(50):  # bisection: the excess falls with speed
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if excess(mid) < 0 else (mid, hi)
+    return 0.5 * (lo + hi)
 
 
 def conservative_ground(terrain, s: RouteSamples, ground: NDArray[np.float64], radius_m: float) -> NDArray[np.float64]:
@@ -462,25 +495,30 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
     tops = np.asarray(max_level_speed_mps(vehicle, alts), float)
     v_top, alt_top = float(np.min(tops)), float(alts[int(np.argmin(tops))])
     speed = min(limits.speed_mps, v_top)
+    climb_stop_mps = limits.stop_fraction * limits.max_climb_mps
+    v_climb = min(climbing_top_speed_mps(vehicle, float(a), climb_stop_mps) for a in alts)
+    speed_up = min(limits.speed_mps, v_climb)
     if limits.speed_mps > v_top:
         findings.append(_finding(Severity.WARNING, "speed-capped",
                                  f"planned speed {limits.speed_mps:g} m/s is above the vehicle's lean-limited top speed "
                                  f"{v_top:.1f} m/s (ANGLE_MAX {vehicle.angle_max_deg:g} deg at {alt_top:.0f} m, {datum}): "
-                                 f"the command will be capped; checks below use {speed:.1f} m/s",
-                                 planned_speed_mps=limits.speed_mps, top_speed_mps=v_top))
+                                 f"the command will be capped; checks below use {speed:.1f} m/s, climbs "
+                                 f"{speed_up:.1f} m/s (the top speed while climbing at {climb_stop_mps:.1f} m/s)",
+                                 planned_speed_mps=limits.speed_mps, top_speed_mps=v_top,
+                                 climbing_top_speed_mps=v_climb))
 
     # (b) demanded vertical rates
     w = limits.window_m
     slope = (np.interp(np.clip(d + w / 2, 0, d[-1]), d, ground) - np.interp(np.clip(d - w / 2, 0, d[-1]), d, ground)) \
         / np.maximum(np.clip(d + w / 2, 0, d[-1]) - np.clip(d - w / 2, 0, d[-1]), 1e-9)
-    rate = slope * speed
-    for sign, name, limit in ((1.0, "climb", limits.max_climb_mps), (-1.0, "descent", limits.max_descent_mps)):
-        demanded = sign * rate
+    for sign, name, limit, v_h in ((1.0, "climb", limits.max_climb_mps, speed_up),
+                                   (-1.0, "descent", limits.max_descent_mps, speed)):
+        demanded = sign * slope * v_h
         k = int(np.argmax(demanded))
         threshold = limits.stop_fraction * limit
         over = demanded > threshold
         figs = dict(max_demanded_mps=max(demanded[k], 0.0), slope_pct=100 * abs(slope[k]),
-                    slope_deg=math.degrees(math.atan(abs(slope[k]))), limit_mps=limit, speed_mps=speed)
+                    slope_deg=math.degrees(math.atan(abs(slope[k]))), limit_mps=limit, speed_mps=v_h)
         if np.any(over):
             share = _share_m(over, d)
             first = int(np.argmax(over))
@@ -496,12 +534,12 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
         else:
             findings.append(_finding(
                 Severity.INFO, f"{name}-rate",
-                f"steepest {name} demands {max(demanded[k], 0.0):.2f} m/s at {speed:.1f} m/s (slope "
+                f"steepest {name} demands {max(demanded[k], 0.0):.2f} m/s at {v_h:.1f} m/s (slope "
                 f"{100 * abs(slope[k]):.0f} % over {w:g} m), within the {threshold:.1f} m/s stop threshold, "
                 f"at {_where(s, k, n_wp)}", s, k, **figs))
 
     # (b) the reference under a drop, the stopping bound against the ground; (c) against the ceiling
-    findings.extend(_ground_clearance(s, ground, cons, speed, limits, vehicle, n_wp))
+    findings.extend(_ground_clearance(s, ground, cons, speed_up, limits, vehicle, n_wp))
     if limits.target_agl_m <= limits.ceiling_agl_m:  # otherwise the static error above already refuses
         findings.append(_ceiling(s, ground, cons, speed, limits, vehicle, n_wp))
     return _verdict(findings)
