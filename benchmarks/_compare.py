@@ -9,6 +9,7 @@ import sys
 import tempfile
 import time
 
+from terrafollow.control import terrain_following
 from terrafollow.control.terrain_following import ReferenceController
 from terrafollow.sim import simulator, step
 from terrafollow.vehicle.multicopter import ReferenceMulticopter
@@ -33,13 +34,13 @@ print(t1 - t0, time.perf_counter() - t1)
 @contextlib.contextmanager
 def reference_models():
     """Simulations and step responses on the NumPy vehicle and controller (the 'before')."""
-    saved = simulator.Multicopter, step.Multicopter, simulator.TerrainFollowingController
+    saved = simulator.Multicopter, step.Multicopter, terrain_following.TerrainFollowingController
     simulator.Multicopter = step.Multicopter = ReferenceMulticopter
-    simulator.TerrainFollowingController = ReferenceController
+    terrain_following.TerrainFollowingController = ReferenceController  # what ControllerParams.build makes
     try:
         yield
     finally:
-        simulator.Multicopter, step.Multicopter, simulator.TerrainFollowingController = saved
+        simulator.Multicopter, step.Multicopter, terrain_following.TerrainFollowingController = saved
 
 
 def clock(fn, repeat: int = 1):
