@@ -19,8 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from terrafollow.control import ControllerParams, ControllerSpec, Observation, Route
-from terrafollow.errors import TerrafollowError
+from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.geodesy import LocalFrame
+from terrafollow.sim import compiled
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
 from terrafollow.vehicle import Multicopter, VehicleParams
 
@@ -195,17 +196,12 @@ def simulate_batch(
 
     acc = _Accumulator(n, target_agl, period)
     kept: dict[str, list[NDArray[np.float64]]] = {k: [] for k in (*_RECORDED, "active")}
-    chunk: dict[str, list[NDArray[np.float64]]] = {k: [] for k in _PER_STEP}
     bar = _progress(progress, route.length_m)
-    active = np.ones(n, bool)
 
-    def flush() -> None:
-        """Terrain under the vehicles and the summary for the periods collected since the last flush."""
-        if not chunk["t_s"]:
+    def flush(rows: dict[str, NDArray[np.float64]]) -> None:
+        """Terrain under the vehicles and the summary for the periods (K, N) collected since the last flush."""
+        if not rows["t_s"].shape[0]:
             return
-        rows = {k: np.stack(v) for k, v in chunk.items()}
-        for v in chunk.values():
-            v.clear()
         under, valid = terrain.heights_local_m(frame, rows["east_m"], rows["north_m"], with_mask=True)
         bad = rows["active"] & ~valid
         if bad.any():
@@ -223,30 +219,9 @@ def simulate_batch(
         if bar is not None:
             bar.update(min(float(acc.hdist[0]), bar.total) - bar.n)
 
+    fly = _fly_compiled if compiled.supports(ctrl, veh) else _fly_python
     try:
-        for k in range(steps):
-            sensed = veh.sense(rng)
-            cmd = ctrl.step(Observation(sensed.position_m[:, 0], sensed.position_m[:, 1], sensed.alt_m))
-            veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]),
-                                     None if latency_s is None else latency_s(k * period))
-            pos, vel = veh.position_m, veh.velocity_mps
-            for key, value in (
-                ("t_s", np.full(n, k * period)), ("east_m", pos[:, 0]), ("north_m", pos[:, 1]), ("alt_m", pos[:, 2]),
-                ("error_m", cmd.error_m), ("reference_m", cmd.reference_m), ("v_cmd_east_mps", cmd.v_east_mps),
-                ("v_cmd_north_mps", cmd.v_north_mps), ("v_cmd_up_mps", cmd.v_up_mps), ("v_east_mps", vel[:, 0]),
-                ("v_north_mps", vel[:, 1]), ("v_up_mps", vel[:, 2]), ("power_w", veh.power_w),
-                ("energy_j", veh.energy_j), ("waypoint_index", cmd.waypoint_index),
-                ("horizontal_stop", cmd.horizontal_stop), ("cross_track_m", cmd.cross_track_m), ("active", active),
-            ):
-                chunk[key].append(value)
-            acc.finish(active & cmd.complete, k * period)
-            active = active & ~cmd.complete
-            if not active.any():
-                break
-            if len(chunk["t_s"]) == _CHUNK_PERIODS:
-                flush()
-            veh.advance(period)
-        flush()
+        active = fly(veh, ctrl, rng, steps, period, latency_s, acc, flush)
     finally:
         if bar is not None:
             bar.close()
@@ -254,6 +229,79 @@ def simulate_batch(
     columns = {k: np.concatenate(v).astype(float) for k, v in kept.items() if k != "active"} if record else {}
     active_arr = np.concatenate(kept["active"]).astype(bool) if record else np.zeros((0, n), bool)
     return BatchResult(frame=frame, summary=acc.summary(), columns=columns, active=active_arr)
+
+
+def _fly_python(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush) -> NDArray[np.bool_]:
+    """The control loop on any controller and vehicle; returns which vehicles are still active."""
+    n = veh.n
+    chunk: dict[str, list[NDArray[np.float64]]] = {k: [] for k in _PER_STEP}
+
+    def rows() -> dict[str, NDArray[np.float64]]:
+        out = {k: np.stack(v) if v else np.zeros((0, n)) for k, v in chunk.items()}
+        for v in chunk.values():
+            v.clear()
+        return out
+
+    active = np.ones(n, bool)
+    for k in range(steps):
+        sensed = veh.sense(rng)
+        cmd = ctrl.step(Observation(sensed.position_m[:, 0], sensed.position_m[:, 1], sensed.alt_m))
+        veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]),
+                                 None if latency_s is None else latency_s(k * period))
+        pos, vel = veh.position_m, veh.velocity_mps
+        for key, value in (
+            ("t_s", np.full(n, k * period)), ("east_m", pos[:, 0]), ("north_m", pos[:, 1]), ("alt_m", pos[:, 2]),
+            ("error_m", cmd.error_m), ("reference_m", cmd.reference_m), ("v_cmd_east_mps", cmd.v_east_mps),
+            ("v_cmd_north_mps", cmd.v_north_mps), ("v_cmd_up_mps", cmd.v_up_mps), ("v_east_mps", vel[:, 0]),
+            ("v_north_mps", vel[:, 1]), ("v_up_mps", vel[:, 2]), ("power_w", veh.power_w),
+            ("energy_j", veh.energy_j), ("waypoint_index", cmd.waypoint_index),
+            ("horizontal_stop", cmd.horizontal_stop), ("cross_track_m", cmd.cross_track_m), ("active", active),
+        ):
+            chunk[key].append(value)
+        acc.finish(active & cmd.complete, k * period)
+        active = active & ~cmd.complete
+        if not active.any():
+            break
+        if len(chunk["t_s"]) == _CHUNK_PERIODS:
+            flush(rows())
+        veh.advance(period)
+    flush(rows())
+    return active
+
+
+def _fly_compiled(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush) -> NDArray[np.bool_]:
+    """``_fly_python`` for the paper's controller on the compiled vehicle, in compiled calls (``sim.compiled``)."""
+    loop = compiled.CompiledLoop(veh, ctrl, rng, _CHUNK_PERIODS)
+    n = veh.n
+    active = np.ones(n, bool)
+    default_latency = veh.params.command_latency_s
+    r = 0
+
+    def rows(count: int) -> dict[str, NDArray[np.float64]]:
+        out = {key: loop.rows[c, :count].copy() for c, key in enumerate(compiled.ROW)}
+        out["active"] = loop.active_rows[:count].copy()
+        return out
+
+    for k in range(steps):
+        latency = default_latency if latency_s is None else _checked_latency(latency_s(k * period))
+        if not loop.period(r, k * period, latency, ctrl.ground, active, acc.flight_time_s, acc.completed):
+            r += 1
+            break
+        r += 1
+        if r == _CHUNK_PERIODS:
+            flush(rows(r))
+            r = 0
+        loop.advance(period)
+    flush(rows(r))
+    loop.close()
+    return active
+
+
+def _checked_latency(latency_s: float) -> float:
+    latency = float(latency_s)
+    if not latency >= 0 or not np.isfinite(latency):
+        raise ConfigurationError(f"command latency must be finite and >= 0 s, got {latency_s!r}")
+    return latency
 
 
 @dataclass(frozen=True)
