@@ -27,7 +27,7 @@ ROW = ("t_s", "east_m", "north_m", "alt_m", "error_m", "reference_m", "v_cmd_eas
        "v_cmd_up_mps", "v_east_mps", "v_north_mps", "v_up_mps", "power_w", "energy_j", "waypoint_index",
        "horizontal_stop", "cross_track_m")
 """Columns of the row buffer ``kernels.command_record`` writes, in order."""
-_ROOM_PERIODS = 8  # altitude-history room kept ahead, in periods
+_ROOM_PERIODS = 2  # altitude-history room made ahead, in periods (moved to the front when used up)
 
 
 def supports(ctrl: object, veh: object) -> bool:

@@ -31,7 +31,8 @@ if TYPE_CHECKING:
 
 _RECORDED = tuple(n for n in COLUMN_NAMES if n not in ("lat_deg", "lon_deg"))
 _PER_STEP = (*(n for n in _RECORDED if n not in ("ground_m", "agl_m")), "active")
-_CHUNK_PERIODS = 64  # periods collected before one vectorized terrain query and summary update
+_CHUNK_PERIODS = 64  # periods collected before one vectorized terrain query and summary update,
+_CHUNK_VALUES = 1 << 16  # fewer for large batches: a chunk holds at most this many rows x vehicles
 
 
 class SimulationError(TerrafollowError):
@@ -220,8 +221,9 @@ def simulate_batch(
             bar.update(min(float(acc.hdist[0]), bar.total) - bar.n)
 
     fly = _fly_compiled if compiled.supports(ctrl, veh) else _fly_python
+    chunk = max(1, min(_CHUNK_PERIODS, _CHUNK_VALUES // n))
     try:
-        active = fly(veh, ctrl, rng, steps, period, latency_s, acc, flush)
+        active = fly(veh, ctrl, rng, steps, period, latency_s, acc, flush, chunk)
     finally:
         if bar is not None:
             bar.close()
@@ -231,8 +233,10 @@ def simulate_batch(
     return BatchResult(frame=frame, summary=acc.summary(), columns=columns, active=active_arr)
 
 
-def _fly_python(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush) -> NDArray[np.bool_]:
-    """The control loop on any controller and vehicle; returns which vehicles are still active."""
+def _fly_python(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush,
+                chunk_periods: int) -> NDArray[np.bool_]:
+    """The control loop on any controller and vehicle, ``flush`` every ``chunk_periods`` periods;
+    returns which vehicles are still active."""
     n = veh.n
     chunk: dict[str, list[NDArray[np.float64]]] = {k: [] for k in _PER_STEP}
 
@@ -262,16 +266,17 @@ def _fly_python(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accu
         active = active & ~cmd.complete
         if not active.any():
             break
-        if len(chunk["t_s"]) == _CHUNK_PERIODS:
+        if len(chunk["t_s"]) == chunk_periods:
             flush(rows())
         veh.advance(period)
     flush(rows())
     return active
 
 
-def _fly_compiled(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush) -> NDArray[np.bool_]:
+def _fly_compiled(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush,
+                  chunk_periods: int) -> NDArray[np.bool_]:
     """``_fly_python`` for the paper's controller on the compiled vehicle, in compiled calls (``sim.compiled``)."""
-    loop = compiled.CompiledLoop(veh, ctrl, rng, _CHUNK_PERIODS)
+    loop = compiled.CompiledLoop(veh, ctrl, rng, chunk_periods)
     n = veh.n
     active = np.ones(n, bool)
     default_latency = veh.params.command_latency_s
@@ -288,7 +293,7 @@ def _fly_compiled(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Ac
             r += 1
             break
         r += 1
-        if r == _CHUNK_PERIODS:
+        if r == chunk_periods:
             flush(rows(r))
             r = 0
         loop.advance(period)

@@ -310,8 +310,23 @@ class Terrain:
         return trs
 
     def local_ground(self, frame: LocalFrame) -> Callable[[ArrayLike, ArrayLike], Any]:
-        """``ground(east_m, north_m) -> (heights_m, valid)`` in ``frame``: the controller's ground function."""
-        return functools.partial(self.heights_local_m, frame, with_mask=True)
+        """``ground(east_m, north_m) -> (heights_m, valid)`` in ``frame``: the controller's ground function.
+
+        ``heights_local_m(frame, ..., with_mask=True)``, with a shorter way for one covered point (one
+        vehicle's control period: a third of the time) through the frame's transformers taken once."""
+        general = functools.partial(self.heights_local_m, frame, with_mask=True)
+        pairs = tuple(zip(self._grids, self._frame_transformers(frame)))
+
+        def ground(east_m: ArrayLike, north_m: ArrayLike) -> Any:
+            if type(east_m) is np.ndarray and type(north_m) is np.ndarray and east_m.shape == north_m.shape == (1,):
+                e, n = float(east_m[0]), float(north_m[0])
+                if math.isfinite(e) and math.isfinite(n):
+                    for grid, tr in pairs:
+                        st, hv = grid.bilinear_scalar(*tr.transform(e, n))
+                        if st == OK:
+                            return np.array([hv]), np.ones(1, bool)
+            return general(east_m, north_m)
+        return ground
 
     def heights_local_m(self, frame: LocalFrame, east_m: ArrayLike, north_m: ArrayLike, with_mask: bool = False) -> Any:
         """As :meth:`heights_m` for points given in metres east/north of ``frame``'s origin (the simulator's path)."""

@@ -20,9 +20,16 @@ processes load the machine code from numba's cache (``__pycache__``).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
-from numba import njit, prange
+
+# numba's OpenMP threads spin between parallel regions by default: on a machine shared with other
+# jobs the spinning thread takes the core the working one needs (4x slower advances measured on 2
+# busy cores); passive threads sleep instead (a user's own setting wins)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from numba import njit, prange  # noqa: E402
 
 from terrafollow.vehicle.energy import (
     _ISA_EXPONENT,
