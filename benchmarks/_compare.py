@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -11,7 +12,7 @@ import time
 
 from terrafollow.control import terrain_following
 from terrafollow.control.terrain_following import ReferenceController
-from terrafollow.sim import simulator, step
+from terrafollow.sim import compiled, simulator, step
 from terrafollow.vehicle.multicopter import ReferenceMulticopter
 
 _FIRST_CALL = """
@@ -46,14 +47,39 @@ def reference_models():
 def clock(fn, repeat: int = 1):
     """(best wall s, CPU s of that call, its result) of ``repeat`` calls: on a shared machine the
     wall time carries other jobs' load, the process CPU time less so."""
+    best, _, cpu, out = runs(fn, repeat)
+    return best, cpu, out
+
+
+def runs(fn, repeat: int = 3):
+    """(best wall s, median wall s, CPU s of the best call, its result) of ``repeat`` calls."""
+    times = []
     best = (float("inf"), 0.0, None)
     for _ in range(repeat):
         w0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         w, c = time.perf_counter() - w0, time.process_time() - c0
+        times.append(w)
         if w < best[0]:
             best = (w, c, out)
-    return best
+    return best[0], statistics.median(times), best[1], best[2]
+
+
+def machine() -> str:
+    """Cores this process may use and the load average (other jobs share the machine)."""
+    one, five, _ = os.getloadavg()
+    return f"{len(os.sched_getaffinity(0))} cores, load average {one:.1f} (1 min) {five:.1f} (5 min)"
+
+
+@contextlib.contextmanager
+def python_loop():
+    """Simulations through the simulator's Python loop on the compiled models (no ``sim.compiled``)."""
+    saved = compiled.supports
+    compiled.supports = lambda ctrl, veh: False
+    try:
+        yield
+    finally:
+        compiled.supports = saved
 
 
 def first_call_s() -> tuple[tuple[float, float], tuple[float, float]]:

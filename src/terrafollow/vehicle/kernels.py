@@ -9,9 +9,9 @@ vehicle axis, or Python floats for one vehicle), which stays the reference: the 
 
 Two differences of form, none of result: the time schedule of the physics steps (step lengths,
 where a command takes effect, whether GUID_TIMEOUT has run out) is the same for every vehicle,
-so it is worked out once, and each physics step then loops over the vehicles with every branch of
-the model computed and selected (no jumps in the loop: 25 % fewer ns per vehicle-step than a
-branching loop); and the lean limit direction is kept per vehicle (the reference keeps it for the
+so it is worked out once, and each physics step then loops over the vehicles with the branches of
+the model computed and selected, but for the rare corner limit of the horizontal shaping (25-40 %
+fewer ns per vehicle-step than the branching loop per vehicle); and the lean limit direction is kept per vehicle (the reference keeps it for the
 batch while any is saturated, which multiplies the others' moves by exactly 1).
 Compiled with ``cache=True``: the first call in a fresh environment compiles (seconds), later
 processes load the machine code from numba's cache (``__pycache__``).
@@ -64,8 +64,9 @@ def _shape_vel_accel(vel_cmd, vel, accel, accel_min, accel_max, jerk_max, dt):
 
 @njit(cache=True)
 def _limit_accel_corner_xy(vx, vy, ax, ay, accel_max):
-    # every branch computed and selected: the loop over vehicles stays free of jumps (SIMD)
     length = math.sqrt(ax * ax + ay * ay)
+    if not length > accel_max:  # the usual case: a jump, well predicted, saves 4 square roots and 3 divisions
+        return ax, ay
     pre = 2.0 * accel_max / max(length, _TINY) if length > 2.0 * accel_max else 1.0
     pax, pay = ax * pre, ay * pre
     speed = math.sqrt(vx * vx + vy * vy)
@@ -75,14 +76,14 @@ def _limit_accel_corner_xy(vx, vy, ax, ay, accel_max):
     cx, cy = pax - ux * along, pay - uy * along
     cross = math.sqrt(cx * cx + cy * cy)
     amax2 = accel_max * accel_max
-    back = along <= 0.0
-    along_b = max(along, -accel_max)
-    cross_f = min(cross, accel_max)
-    new_along = along_b if back else min(along, math.sqrt(max(amax2 - cross_f * cross_f, 0.0)))
-    new_cross = min(cross, math.sqrt(max(amax2 - along_b * along_b, 0.0))) if back else cross_f
+    if along <= 0.0:
+        new_along = max(along, -accel_max)
+        new_cross = min(cross, math.sqrt(max(amax2 - new_along * new_along, 0.0)))
+    else:
+        new_cross = min(cross, accel_max)
+        new_along = min(along, math.sqrt(max(amax2 - new_cross * new_cross, 0.0)))
     cs = new_cross / max(cross, _TINY) if cross > 0.0 else 0.0
-    over = length > accel_max
-    return (cx * cs + ux * new_along) if over else ax, (cy * cs + uy * new_along) if over else ay
+    return cx * cs + ux * new_along, cy * cs + uy * new_along
 
 
 @njit(cache=True)
@@ -147,8 +148,9 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
                duration_s):
     """Vehicles ``lo:hi`` through the step schedule made by ``advance``; their columns of ``x`` in place.
 
-    Physics steps outside, vehicles inside: the inner loop has no jumps (every branch of the model
-    is computed and selected), so LLVM steps several vehicles at once in SIMD registers."""
+    Physics steps outside, vehicles inside, the branches selects: ~50 ns per vehicle-step on one
+    core, the throughput of its ~11 divisions and ~11 square roots. LLVM does not step several
+    vehicles per SIMD instruction here (the state rows share one array, which it cannot tell apart)."""
     kacc, iacc = prm[P_ACCZ_K], prm[P_ACCZ_I]
     kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
     speed_up, speed_dn, overspeed = prm[P_SPEED_UP], prm[P_SPEED_DN], prm[P_OVERSPEED]
