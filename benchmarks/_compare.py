@@ -28,7 +28,14 @@ t1 = time.perf_counter()
 flat = lambda e, n: (np.zeros(np.shape(e)), np.ones(np.shape(e), bool))
 ctrl = TerrainFollowingController(ControllerParams(), Route(np.array([[0.0, 0.0], [100.0, 0.0]])), flat)
 ctrl.step(Observation(np.zeros(1), np.zeros(1), np.zeros(1)))
-print(t1 - t0, time.perf_counter() - t1)
+t2 = time.perf_counter()
+from terrafollow.scenario import builtin_mission
+from terrafollow.sim.simulator import simulate_batch
+from terrafollow.terrain import builtin_terrain
+with builtin_terrain() as terrain:
+    t3 = time.perf_counter()
+    simulate_batch(terrain, builtin_mission(), ControllerParams(), max_time_s=0.4)
+print(t1 - t0, t2 - t1, time.perf_counter() - t3)
 """
 
 
@@ -82,12 +89,13 @@ def python_loop():
         compiled.supports = saved
 
 
-def first_call_s() -> tuple[tuple[float, float], tuple[float, float]]:
-    """Wall time (s) of the first vehicle ``advance`` and the first controller ``step`` in a fresh
-    process, numba's cache empty (compiling), then in another with the cache warm (loading)."""
+def first_call_s() -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Wall time (s) of the first vehicle ``advance``, the first controller ``step`` and the first
+    (two-period) simulation (its loop's kernels) in a fresh process, numba's cache empty
+    (compiling), then in another with the cache warm (loading)."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        runs = [subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True, capture_output=True,
+        outs = [subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True, capture_output=True,
                                text=True).stdout.split() for _ in range(2)]
-    cold, warm = ((float(a), float(b)) for a, b in runs)
+    cold, warm = (tuple(float(v) for v in r) for r in outs)
     return cold, warm
