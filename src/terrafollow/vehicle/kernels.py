@@ -9,9 +9,9 @@ vehicle axis, or Python floats for one vehicle), which stays the reference: the 
 
 Two differences of form, none of result: the time schedule of the physics steps (step lengths,
 where a command takes effect, whether GUID_TIMEOUT has run out) is the same for every vehicle,
-so it is worked out once, and each physics step then loops over the vehicles with the branches of
-the model computed and selected, but for the rare corner limit of the horizontal shaping (25-40 %
-fewer ns per vehicle-step than the branching loop per vehicle); and the lean limit direction is kept per vehicle (the reference keeps it for the
+so it is worked out once, and each physics step then loops over the vehicles, 4 at a time in
+AVX2 registers (see ``_fly_block``: ~30 ns per vehicle-step on one core against ~100 for a
+branching loop per vehicle); and the lean limit direction is kept per vehicle (the reference keeps it for the
 batch while any is saturated, which multiplies the others' moves by exactly 1).
 Compiled with ``cache=True``: the first call in a fresh environment compiles (seconds), later
 processes load the machine code from numba's cache (``__pycache__``).
@@ -29,7 +29,14 @@ import numpy as np
 # busy cores); passive threads sleep instead (a user's own setting wins)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import llvmlite.binding as llvm  # noqa: E402
 from numba import njit, prange  # noqa: E402
+
+# LLVM vectorises the loop over vehicles only behind run-time checks that its ~40 arrays do not
+# overlap, more checks than its default budgets (8 and 128) allow; options of this process's LLVM,
+# read when a kernel compiles (a cached kernel loads as compiled)
+llvm.set_option("terrafollow", "-runtime-memory-check-threshold=2048")
+llvm.set_option("terrafollow", "-vectorize-memory-check-threshold=2048")
 
 from terrafollow.vehicle.energy import (
     _ISA_EXPONENT,
@@ -44,7 +51,7 @@ _EPS_T = 1e-9
 _BLOCK = 128  # vehicles per thread task: their state (31 rows of 1 KiB) stays in L1/L2 through all steps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _sqrt_controller(error, p, second_ord_lim, dt):
     abs_err = abs(error)
     linear_dist = second_ord_lim / (p * p)
@@ -53,7 +60,7 @@ def _sqrt_controller(error, p, second_ord_lim, dt):
     return math.copysign(min(rate, abs_err / dt), error)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _shape_vel_accel(vel_cmd, vel, accel, accel_min, accel_max, jerk_max, dt):
     vel_error = vel_cmd - vel
     kpa = jerk_max / (accel_max if vel_error > 0.0 else -accel_min)
@@ -62,10 +69,10 @@ def _shape_vel_accel(vel_cmd, vel, accel, accel_min, accel_max, jerk_max, dt):
     return accel + min(max(target - accel, -step), step)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _limit_accel_corner_xy(vx, vy, ax, ay, accel_max):
     length = math.sqrt(ax * ax + ay * ay)
-    if not length > accel_max:  # the usual case: a jump, well predicted, saves 4 square roots and 3 divisions
+    if not length > accel_max:  # the usual case (LLVM makes it a select in the vehicle loop)
         return ax, ay
     pre = 2.0 * accel_max / max(length, _TINY) if length > 2.0 * accel_max else 1.0
     pax, pay = ax * pre, ay * pre
@@ -86,7 +93,7 @@ def _limit_accel_corner_xy(vx, vy, ax, ay, accel_max):
     return cx * cs + ux * new_along, cy * cs + uy * new_along
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _shape_vel_accel_xy(cmd_x, cmd_y, vx, vy, ax, ay, accel_max, jerk_max, dt):
     ex, ey = cmd_x - vx, cmd_y - vy
     err = math.sqrt(ex * ex + ey * ey)
@@ -143,14 +150,15 @@ def _alpha(dt, tc):
     return 1.0 - math.exp(-dt / tc) if tc > 0 else 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
                duration_s):
     """Vehicles ``lo:hi`` through the step schedule made by ``advance``; their columns of ``x`` in place.
 
-    Physics steps outside, vehicles inside, the branches selects: ~50 ns per vehicle-step on one
-    core, the throughput of its ~11 divisions and ~11 square roots. LLVM does not step several
-    vehicles per SIMD instruction here (the state rows share one array, which it cannot tell apart)."""
+    Physics steps outside, vehicles inside, so LLVM steps 4 vehicles per AVX2 instruction: the
+    loop has no jumps (the branches are selects, divisions do not check for zero) and each state
+    row is copied to an array of its own for the interval (rows of one array it cannot tell apart).
+    """
     kacc, iacc = prm[P_ACCZ_K], prm[P_ACCZ_I]
     kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
     speed_up, speed_dn, overspeed = prm[P_SPEED_UP], prm[P_SPEED_DN], prm[P_OVERSPEED]
@@ -161,12 +169,23 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
     pi_loop = kacc > 0
     for i in range(lo, hi):  # the air density of the altitude at the start of the interval
         x[RHO, i] = isa_density_kgpm3(x[PZ, i])
+    m = hi - lo
+    s_px, s_py, s_pz = x[PX, lo:hi].copy(), x[PY, lo:hi].copy(), x[PZ, lo:hi].copy()
+    s_vx, s_vy, s_vz = x[VX, lo:hi].copy(), x[VY, lo:hi].copy(), x[VZ, lo:hi].copy()
+    s_ax, s_ay, s_az = x[AX, lo:hi].copy(), x[AY, lo:hi].copy(), x[AZ, lo:hi].copy()
+    s_ux, s_uy, s_uz, s_jz = x[UX, lo:hi].copy(), x[UY, lo:hi].copy(), x[UZ, lo:hi].copy(), x[JZ, lo:hi].copy()
+    s_pdx, s_pdy, s_pdz = x[PDX, lo:hi].copy(), x[PDY, lo:hi].copy(), x[PDZ, lo:hi].copy()
+    s_vdx, s_vdy, s_vdz = x[VDX, lo:hi].copy(), x[VDY, lo:hi].copy(), x[VDZ, lo:hi].copy()
+    s_adx, s_ady, s_adz = x[ADX, lo:hi].copy(), x[ADY, lo:hi].copy(), x[ADZ, lo:hi].copy()
+    s_limx, s_limy, s_rho, s_alt = x[LIMX, lo:hi].copy(), x[LIMY, lo:hi].copy(), x[RHO, lo:hi].copy(), x[ALT_EST, lo:hi].copy()
+    s_cx, s_cy, s_cz = x[CX, lo:hi].copy(), x[CY, lo:hi].copy(), x[CZ, lo:hi].copy()
+    z_now = np.empty(m)
     for k in range(steps):
         dt = hs[k]
         j = take[k]
         if j >= 0:
-            for i in range(lo, hi):
-                x[CX, i], x[CY, i], x[CZ, i] = commands[j, i, 0], commands[j, i, 1], commands[j, i, 2]
+            for v in range(m):
+                s_cx[v], s_cy[v], s_cz[v] = commands[j, lo + v, 0], commands[j, lo + v, 1], commands[j, lo + v, 2]
         on = use[k]
         hh = 0.5 * dt * dt
         ah, az_decay, aalt = a_h[k], a_z[k], a_alt[k]
@@ -177,14 +196,16 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
         hold = j0 == last or t0 >= target
         frac = 0.0 if hold else (target - t0) / (hist_t[j0 + 1] - t0)
         j1 = j0 if hold else j0 + 1
-        for i in range(lo, hi):
-            ccx = x[CX, i] if on else 0.0
-            ccy = x[CY, i] if on else 0.0
-            ccz = x[CZ, i] if on else 0.0
-            px, py, pz, vx, vy, vz = x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i]
-            pdx, pdy, pdz, vdx, vdy, vdz = x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i]
-            adx, ady, adz = x[ADX, i], x[ADY, i], x[ADZ, i]
-            lx, ly = x[LIMX, i], x[LIMY, i]
+        z0_now, z1_now = j0 == last, j1 == last  # the entry this step writes: this step's altitude
+        hz0, hz1 = hist_z[j0], hist_z[j1]
+        for v in range(m):
+            ccx = s_cx[v] if on else 0.0
+            ccy = s_cy[v] if on else 0.0
+            ccz = s_cz[v] if on else 0.0
+            px, py, pz, vx, vy, vz = s_px[v], s_py[v], s_pz[v], s_vx[v], s_vy[v], s_vz[v]
+            pdx, pdy, pdz, vdx, vdy, vdz = s_pdx[v], s_pdy[v], s_pdz[v], s_vdx[v], s_vdy[v], s_vdz[v]
+            adx, ady, adz = s_adx[v], s_ady[v], s_adz[v]
+            lx, ly = s_limx[v], s_limy[v]
             dpx, dpy, dpz = vdx * dt + hh * adx, vdy * dt + hh * ady, vdz * dt + hh * adz
             dvx, dvy = adx * dt, ady * dt
             ex, ey = pdx - px, pdy - py
@@ -201,7 +222,7 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
             adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, max_decel_z), amax, jerk_z * gain, dt)
             adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, accel_xy, jerk_xy, dt)
 
-            rho = x[RHO, i]
+            rho = s_rho[v]
             kd_h = cda_m * rho * math.sqrt(vx * vx + vy * vy)
             gx, gy, gz = kd_h * vx, kd_h * vy, cda_up_m * rho * vz * abs(vz)
             ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
@@ -210,29 +231,37 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
             h_len = math.sqrt(ucx * ucx + ucy * ucy)
             sat = h_len > h_max
             scale = h_max / max(h_len, 1e-12) if sat else 1.0
-            x[LIMX, i] = ucx if sat else 0.0
-            x[LIMY, i] = ucy if sat else 0.0
+            s_limx[v] = ucx if sat else 0.0
+            s_limy[v] = ucy if sat else 0.0
             ucx, ucy = ucx * scale, ucy * scale
-            ux = x[UX, i] + ah * (ucx - x[UX, i])
-            uy = x[UY, i] + ah * (ucy - x[UY, i])
-            uz0, jz = x[UZ, i], x[JZ, i]
+            ux = s_ux[v] + ah * (ucx - s_ux[v])
+            uy = s_uy[v] + ah * (ucy - s_uy[v])
+            uz0, jz = s_uz[v], s_jz[v]
             eq = (kacc * (atz - gz) + jz) / (1.0 + kacc)
             uz_pi = eq + (uz0 - eq) * az_decay
             uz = uz_pi if pi_loop else (atz - gz) + (uz0 - (atz - gz)) * az_decay
-            x[JZ, i] = jz + iacc * (atz - uz_pi - gz) * dt if pi_loop else jz
+            s_jz[v] = jz + iacc * (atz - uz_pi - gz) * dt if pi_loop else jz
 
             tilt_gain = 1.0 + uz / g  # the lean atan(a_h / g) on a thrust that also lifts a_z
             ax, ay, az = ux * tilt_gain + gx, uy * tilt_gain + gy, uz + gz
-            px, py, pz = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz + vz * dt + hh * az
-            x[PX, i], x[PY, i], x[PZ, i] = px, py, pz
-            x[VX, i], x[VY, i], x[VZ, i] = vx + ax * dt, vy + ay * dt, vz + az * dt
-            x[AX, i], x[AY, i], x[AZ, i], x[UX, i], x[UY, i], x[UZ, i] = ax, ay, az, ux, uy, uz
-            x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i] = pdx, pdy, pdz, vdx, vdy, vdz
-            x[ADX, i], x[ADY, i], x[ADZ, i] = adx, ady, adz
-            hist_z[last, i] = pz
-            z0 = hist_z[j0, i]
-            delayed = z0 + frac * (hist_z[j1, i] - z0)
-            x[ALT_EST, i] = x[ALT_EST, i] + aalt * (delayed - x[ALT_EST, i])
+            pz = pz + vz * dt + hh * az
+            s_px[v], s_py[v], s_pz[v] = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz
+            s_vx[v], s_vy[v], s_vz[v] = vx + ax * dt, vy + ay * dt, vz + az * dt
+            s_ax[v], s_ay[v], s_az[v], s_ux[v], s_uy[v], s_uz[v] = ax, ay, az, ux, uy, uz
+            s_pdx[v], s_pdy[v], s_pdz[v], s_vdx[v], s_vdy[v], s_vdz[v] = pdx, pdy, pdz, vdx, vdy, vdz
+            s_adx[v], s_ady[v], s_adz[v] = adx, ady, adz
+            z_now[v] = pz
+            z0 = pz if z0_now else hz0[lo + v]
+            delayed = z0 + frac * ((pz if z1_now else hz1[lo + v]) - z0)
+            s_alt[v] = s_alt[v] + aalt * (delayed - s_alt[v])
+        hist_z[last, lo:hi] = z_now
+    x[PX, lo:hi], x[PY, lo:hi], x[PZ, lo:hi], x[VX, lo:hi], x[VY, lo:hi], x[VZ, lo:hi] = s_px, s_py, s_pz, s_vx, s_vy, s_vz
+    x[AX, lo:hi], x[AY, lo:hi], x[AZ, lo:hi], x[UX, lo:hi], x[UY, lo:hi], x[UZ, lo:hi] = s_ax, s_ay, s_az, s_ux, s_uy, s_uz
+    x[PDX, lo:hi], x[PDY, lo:hi], x[PDZ, lo:hi] = s_pdx, s_pdy, s_pdz
+    x[VDX, lo:hi], x[VDY, lo:hi], x[VDZ, lo:hi] = s_vdx, s_vdy, s_vdz
+    x[ADX, lo:hi], x[ADY, lo:hi], x[ADZ, lo:hi], x[JZ, lo:hi] = s_adx, s_ady, s_adz, s_jz
+    x[LIMX, lo:hi], x[LIMY, lo:hi], x[ALT_EST, lo:hi] = s_limx, s_limy, s_alt
+    x[CX, lo:hi], x[CY, lo:hi], x[CZ, lo:hi] = s_cx, s_cy, s_cz
     for i in range(lo, hi):
         power = electrical_power_w(prm, x[VX, i], x[VY, i], x[VZ, i], x[AX, i], x[AY, i], x[AZ, i], x[RHO, i])
         x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
