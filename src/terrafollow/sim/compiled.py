@@ -62,10 +62,13 @@ class CompiledLoop:
         self._per_vehicle = np.array(ctrl._per_vehicle)
         self._leg = p.steering == "leg"
         self._radius = float(p.acceptance_radius_m)
-        cap = 4 + int(np.ceil(max(prm.command_latency_s, 1.0) / p.period_s))
+        queued = veh._pending  # setpoints sent before the loop, still to take effect
+        cap = 4 + len(queued) + int(np.ceil(max(prm.command_latency_s, 1.0) / p.period_s))
         self._due = np.zeros(cap)
         self._cmds = np.zeros((cap, n, 3))
-        self._n_pending = 0
+        for j, (due_s, cmd) in enumerate(queued):
+            self._due[j], self._cmds[j] = due_s, cmd
+        self._n_pending = len(queued)
         steps = int(p.period_s / prm.physics_dt_s) + cap + 2
         veh._reserve_history(_ROOM_PERIODS * steps)
         self._room = steps
