@@ -13,7 +13,7 @@ Rows met within 15 % are asserted at 15 %. Where the model misses (docs/vehicle-
 - the limit cycle at 50 m (Kp 1.5 / Kd 1.9): SITL 0.32 m peak to peak every 1.9 s, model 0.14 m every
   1.6 s. SITL's frame model drags on the body z axis too (momentum drag, linear in the climb rate):
   it damps the loop. Without it the model's cycle would be 0.36 m every 1.97 s, but then the whole
-  Calicanto recording's p99 error and stop time come out 24 % and 16 % high, against -4 % and +1 %
+  Calicanto recording's p99 error and stop time come out 24 % and 16 % high, against -4 % and 0 %
   with it: the recordings decide. Asserted: a cycle of 0.1-0.37 m, period within 20 %.
 """
 

@@ -60,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     vehicle = vehicle_params(args)
     drift = open_loop_drift(record, vehicle, args.window)
     print(f"replay of {record.source}: {record.cmd_t_s.size} setpoints over {record.cmd_t_s[-1] - record.cmd_t_s[0]:.0f} s")
+    if record.up_datum != "AMSL":
+        print(f"note: altitudes are above {record.up_datum}")
     print(f"open loop, worst {args.window:g} s window: horizontal position RMS {drift.worst_horizontal_m:.2f} m, "
           f"altitude RMS {drift.worst_altitude_m:.2f} m; median window {np.median(drift.horizontal_rms_m):.2f} m / "
           f"{np.median(drift.altitude_rms_m):.2f} m")
