@@ -28,6 +28,8 @@ CASES = {
     "mulhacen_autotuned_L11.6": (MULHACEN, ("missions", "mulhacen_mountain.kml"),
                                  dict(look_ahead_m=11.6, kp=0.59, kd=0.33)),
     "calicanto_paper_L8": ((("dem", "N39W001.hgt"),), ("missions", "calicanto_rural.kml"), dict(look_ahead_m=8.0)),
+    "calicanto_slope_paper_L8": ((("dem", "N39W001.hgt"),), ("sitl", "calicanto_slope_paper_L8", "calicanto_slope.kml"),
+                                 dict(look_ahead_m=8.0)),
 }
 
 
@@ -45,29 +47,55 @@ def replay_closed(run, vehicle=SITL):
                            read_flight_log(folder / "fly.csv"), rec)
 
 
-def assert_within_fidelity_bounds(r, stop_rel=0.1):
+def assert_within_fidelity_bounds(r):
     real, sim = r.recorded_metrics, r.simulated_metrics
     assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
     assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
     assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
-    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=stop_rel)
+    assert sim.horizontal_stop_time_s == pytest.approx(real.horizontal_stop_time_s, rel=0.1)
     assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
 
 
 @pytest.mark.shared_data
 @pytest.mark.slow
-@pytest.mark.parametrize("run", ["mulhacen_autotuned_L11.6", "calicanto_paper_L8"])
+@pytest.mark.parametrize("run", ["mulhacen_paper_L4", "mulhacen_autotuned_L11.6", "calicanto_paper_L8"])
 def test_closed_loop_reproduces_the_recorded_flights(run):
     assert_within_fidelity_bounds(replay_closed(run))
 
 
+
+
 @pytest.mark.shared_data
 @pytest.mark.slow
-def test_closed_loop_mulhacen_paper_gains():
-    """Every bound but the time in horizontal stop, which is 11 % short (208 vs 234 s; bound 10 %):
-    the stop rule fires on a threshold the PD command crosses in ~0.6 s pulses, so the count is
-    sensitive to the command latency's phase (docs/vehicle-model.md)."""
-    assert_within_fidelity_bounds(replay_closed("mulhacen_paper_L4"), stop_rel=0.15)
+def test_closed_loop_slope_flight_at_its_recorded_latencies():
+    """The 111 s slope flight sits on the edge of a stop-go limit cycle of the paper's controller: over
+    its recorded 17-30 ms of command latency the model's time in horizontal stop jumps between 4 and
+    9 s (3.8 s recorded). Flight time and minimum AGL hold the fidelity bounds at every latency of the
+    recorded range; the AGL error std and p99 do not: the model's are 8-42 % and 12-57 % high (bound
+    20 %; docs/vehicle-model.md), asserted at that level so that it cannot silently get worse."""
+    from dataclasses import replace
+
+    run = "calicanto_slope_paper_L8"
+    _, rec = record(run)
+    runs = [replace_latency(run, replace(SITL, command_latency_s=float(lat)))
+            for lat in np.nanpercentile(rec.latency_s, [10, 50, 90])]
+    real = runs[0].recorded_metrics
+    for r in runs:
+        assert r.simulated_metrics.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+        assert abs(r.simulated_metrics.min_agl_m - real.min_agl_m) <= 2.0
+    for attr in ("agl_error_std_m", "agl_error_abs_p99_m"):
+        spread = [getattr(r.simulated_metrics, attr) / getattr(real, attr) for r in runs]
+        assert 0.8 <= min(spread) and max(spread) <= 1.7, (attr, spread)
+
+
+def replace_latency(run, vehicle):
+    """``replay_closed`` at the vehicle's constant command latency instead of the recorded one."""
+    dems, mission, ctrl = CASES[run]
+    folder, _ = record(run)
+    params = ControllerParams(target_agl_m=40.0, max_v_hor_mps=9.0, steering="leg", **ctrl)
+    with Terrain.open([shared_file(*d) for d in dems]) as terrain:
+        return closed_loop(terrain, load_mission(shared_file(*mission)), params, vehicle,
+                           read_flight_log(folder / "fly.csv"))
 
 
 @pytest.mark.shared_data
@@ -85,15 +113,14 @@ def test_recorded_latency_is_the_telemetry_phase():
                                  "mulhacen_autotuned_L11.6"])
 def test_open_loop_drift(run):
     """The model under the autopilot's own setpoints, restarted from the recorded (desired and
-    estimated) state at each 20 s window: altitude within 1 m RMS everywhere; horizontally within
-    2 m on the Calicanto flights. Over Mulhacén the stop-go pulses of steep climbs at 2.5-3.4 km
-    leave up to 8 m (docs/vehicle-model.md): asserted at the level reached, 10 m, so it cannot
-    silently get worse."""
+    estimated) state at each 20 s window: position within 2 m and altitude within 1 m RMS in every
+    window (the fidelity issue's bounds), a few decimetres typically."""
     _, rec = record(run)
+    assert rec.up_datum == "AMSL"  # the model flies in the recorded flight's air
     d = open_loop_drift(rec, SITL)
     assert d.worst_altitude_m < 1.0
-    assert d.worst_horizontal_m < (2.0 if run.startswith("calicanto") else 10.0)
-    assert np.median(d.horizontal_rms_m) < 0.6
+    assert d.worst_horizontal_m < 2.0
+    assert np.median(d.horizontal_rms_m) < 0.3
 
 
 @pytest.mark.shared_data
@@ -134,8 +161,9 @@ def test_noise_does_not_depend_on_the_batch():
 @pytest.mark.slow
 def test_identified_from_one_recording_predicts_another():
     """`tune identify --flight` on the 0.94 km slope flight, started far from the truth, recovers
-    ArduCopter's defaults (WPNAV_ACCEL_Z 1, PSC_JERK_Z 5, WPNAV_ACCEL 2.5 m/s^2, hover throttle 0.39)
-    and the profile it gives predicts the 6.2 km Mulhacén flight (auto-tuned gains) within the fidelity bounds."""
+    ArduCopter's defaults (WPNAV_ACCEL_Z 1, PSC_JERK_Z 5, WPNAV_ACCEL 2.5 m/s^2, PSC_JERK_XY 5,
+    ATC_INPUT_TC 0.15 s, hover throttle 0.39) and the profile it gives predicts the 6.2 km Mulhacén
+    flight (auto-tuned gains) within the fidelity bounds."""
     from dataclasses import replace
 
     from terrafollow.tuning.identify_flight import identify_flight
@@ -148,6 +176,8 @@ def test_identified_from_one_recording_predicts_another():
     assert fit.fitted["psc_jerk_z_mps3"] == pytest.approx(5.0, rel=0.2)
     assert fit.fitted["mot_thst_hover"] == pytest.approx(0.39, abs=0.05)
     assert fit.fitted["wpnav_accel_mps2"] == pytest.approx(2.5, rel=0.15)
+    assert fit.fitted["psc_jerk_xy_mps3"] == pytest.approx(5.0, rel=0.2)
+    assert fit.fitted["atc_input_tc_s"] == pytest.approx(0.15, abs=0.05)
     assert fit.measured["baro_noise_m"] < 0.05 and fit.measured["gnss_noise_m"] < 0.05  # SITL: noise-free
     assert np.all(fit.rms_after_mps[1:] < 0.5 * fit.rms_before_mps[1:])  # north and up, where it flew
     r = replay_closed("mulhacen_autotuned_L11.6", fit.vehicle)
@@ -194,3 +224,50 @@ def test_recorded_climb_rate_lag_is_bounded_by_the_model():
     recorded = float(lags[int(np.argmin(rms))])
     assert 0.08 <= recorded <= 0.16
     assert recorded <= PROFILES["arducopter"].vertical_response_lag_s <= recorded + 0.1
+
+
+def _table(run, kind):
+    import gzip
+
+    path = shared_file("sitl", run, "autopilot", f"{kind}.csv.gz")
+    with gzip.open(path, "rt") as fh:
+        header = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    return {name: data[:, i] for i, name in enumerate(header)}
+
+
+@pytest.mark.shared_data
+def test_recorded_drag_is_the_model_drag_law():
+    """Drag from the autopilot's own log over Mulhacén (2.5-3.4 km): what the lean and the climb give
+    horizontally, (g + a_z) tan(lean), less the acceleration, binned by speed, against the model's drag
+    law at the same speed, attitude and density (SITL's frame model: quadratic in the body frame plus
+    the rotors' momentum drag). Within 10 % from 2 to 9 m/s (the model 3-8 % under); the old quadratic law was 25-60 % low
+    below 7 m/s."""
+    from terrafollow.vehicle import air_density_kgpm3, drag_force_n
+
+    run = "mulhacen_paper_L4"
+    n, e, d, att, pos = (_table(run, k) for k in ("PSCN", "PSCE", "PSCD", "ATT", "POS"))
+    t = n["TimeUS"] * 1e-6
+    vn, ve, vu = n["VN"], e["VE"], -d["VD"]
+    smooth = np.ones(9) / 9
+    an, ae, au = (np.convolve(np.gradient(x, t), smooth, "same") for x in (vn, ve, vu))
+    ta = att["TimeUS"] * 1e-6
+    roll, pitch, yaw = (np.radians(np.interp(t, ta, att[k])) for k in ("Roll", "Pitch", "Yaw"))
+    # the body z axis (thrust) in north/east/down, and the specific thrust that holds the climb
+    zn = np.cos(yaw) * np.sin(pitch) * np.cos(roll) + np.sin(yaw) * np.sin(roll)
+    ze = np.sin(yaw) * np.sin(pitch) * np.cos(roll) - np.cos(yaw) * np.sin(roll)
+    zd = np.cos(pitch) * np.cos(roll)
+    f = (9.80665 + au) / zd
+    speed = np.hypot(vn, ve)
+    drag_h = -((an + f * zn) * vn + (ae + f * ze) * ve) / np.maximum(speed, 0.1)
+    alt = np.interp(t, pos["TimeUS"] * 1e-6, pos["Alt"])
+    rho = air_density_kgpm3(alt, SITL.air_temperature_c)
+    # the model's attitude input: horizontal command g tan(lean) (AC_PosControl's lean law), vertical thrust less g
+    thrust = np.column_stack([-9.80665 * ze / zd, -9.80665 * zn / zd, f * zd - 9.80665])
+    model = drag_force_n(SITL, np.column_stack([ve, vn, vu]), rho, thrust)
+    model_h = -(model[:, 0] * ve + model[:, 1] * vn) / np.maximum(speed, 0.1) / SITL.mass_kg
+    steady = np.abs(au) < 20
+    for lo in range(2, 9):
+        sel = steady & (speed >= lo) & (speed < lo + 1)
+        assert sel.sum() > 50
+        assert np.median(drag_h[sel]) == pytest.approx(np.median(model_h[sel]), rel=0.1), lo

@@ -208,6 +208,19 @@ HeightSampler = Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[NDArr
 """``sample(lat_deg, lon_deg) -> (heights_m, valid)``: heights in the datum the autopilot expects."""
 
 
+def dem_sampler(terrain) -> HeightSampler:
+    """A :class:`~terrafollow.terrain.Terrain`'s own bilinear heights (its vertical datum) as a sampler.
+
+    What terrafollow's planner and AUTO model use for ArduPilot's grid: AUTO flies the difference of
+    the grid between the vehicle and home (``AP_Terrain::height_above_terrain``), which a datum offset
+    that varies as slowly as a geoid does not change; the terrain service sends EGM96 heights
+    (:func:`terrafollow.terrain.egm96.ardupilot_sampler`)."""
+    def sample(lat_deg: NDArray[np.float64], lon_deg: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        h, ok = terrain.heights_m(lat_deg, lon_deg, with_mask=True)
+        return np.asarray(h, float), np.asarray(ok, bool)
+    return sample
+
+
 def to_int16_m(heights_m: ArrayLike) -> NDArray[np.int16]:
     """Heights as TERRAIN_DATA carries them: whole metres, rounded to nearest (MAVProxy truncates)."""
     return np.clip(np.rint(np.asarray(heights_m, float)), -32768, 32767).astype(np.int16)
@@ -232,6 +245,66 @@ def grid_heights_m(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike
     west = (1 - fx) * h[0] + fx * h[2]
     east = (1 - fx) * h[1] + fx * h[3]
     return np.where(ok, (1 - fy) * west + fy * east, np.nan), ok
+
+
+def flown_height_m(sample: HeightSampler, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_above_terrain_m: ArrayLike,
+                   spacing_m: int, home: tuple[float, float, float]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The altitude ArduCopter's AUTO targets at points for terrain-frame altitudes (flat arrays, the datum
+    of ``home``'s altitude): home altitude + altitude above terrain + grid(point) - grid(home).
+
+    AC_WPNav adds ``get_terrain_offset`` (from ``AP_Terrain::height_above_terrain``: the relative-to-home
+    altitude minus the grid's rise from home to the vehicle) to the terrain-frame leg, so the grid
+    counts only as a difference from home, and home (``home`` = lat, lon and the altitude the vehicle
+    armed at, the ground there) is where the autopilot's terrain meets the real ground. (heights, valid)."""
+    lat = np.ravel(np.asarray(lat_deg, float))
+    lon = np.ravel(np.asarray(lon_deg, float))
+    grid, ok = grid_heights_m(sample, np.append(lat, home[0]), np.append(lon, home[1]), spacing_m)
+    alt = np.broadcast_to(np.asarray(alt_above_terrain_m, float), lat.shape)
+    return home[2] + alt + grid[:-1] - grid[-1], ok[:-1] & ok[-1]
+
+
+class GridOffset:
+    """The terrain offset ArduCopter's AUTO adds to terrain-frame altitudes, at local points:
+    ``home altitude + grid(point) - grid(home)`` (see :func:`flown_height_m`), for the AUTO model.
+
+    ``to_geodetic(east, north) -> (lat, lon)`` places local points; ``home`` = (lat, lon, altitude).
+    Each grid cell's four whole-metre heights are sampled once; a call is scalar arithmetic (the
+    model asks every physics step). ``__call__`` returns None where the grid points are off the DEM.
+    """
+
+    def __init__(self, sample: HeightSampler, spacing_m: int, home: tuple[float, float, float],
+                 to_geodetic: Callable[[float, float], tuple[float, float]]) -> None:
+        self.sample, self.spacing_m, self.to_geodetic = sample, check_spacing(spacing_m), to_geodetic
+        self._cells: dict[tuple[int, int, int, int], NDArray[np.float64] | None] = {}
+        home_grid = self.grid_m(home[0], home[1])
+        if home_grid is None:
+            raise OutsideCoverageError(f"home (lat {home[0]:.6f}, lon {home[1]:.6f}): ArduPilot's grid points around it "
+                                       "are off the DEM", home[0], home[1])
+        self.base_m = home[2] - home_grid
+
+    def grid_m(self, lat_deg: float, lon_deg: float) -> float | None:
+        """``AP_Terrain::height_amsl`` at a point (scalar ``calculate_grid_info`` and bilinear)."""
+        s = self.spacing_m
+        lat_e7, lon_e7 = round(lat_deg * 1e7), round(lon_deg * 1e7)
+        ref_lat, ref_lon = (lat_e7 // _E7) * _E7, (lon_e7 // _E7) * _E7
+        north = (lat_e7 - ref_lat) * LOCATION_SCALING_FACTOR
+        east = (lon_e7 - ref_lon) * LOCATION_SCALING_FACTOR * max(math.cos((ref_lat + lat_e7) * 0.5e-7 * math.pi / 180.0), 0.01)
+        nx, ny = math.floor(north / s), math.floor(east / s)
+        key = (ref_lat, ref_lon, nx, ny)
+        if key not in self._cells:
+            la, lo = node_latlon(ref_lat, ref_lon, nx + np.array([0, 0, 1, 1]), ny + np.array([0, 1, 0, 1]), float(s))
+            h, ok = self.sample(la, lo)
+            self._cells[key] = to_int16_m(h).astype(float) if np.all(ok) else None
+        h = self._cells[key]
+        if h is None:
+            return None
+        fx, fy = north / s - nx, east / s - ny
+        return (1 - fy) * ((1 - fx) * h[0] + fx * h[2]) + fy * ((1 - fx) * h[1] + fx * h[3])
+
+    def __call__(self, east_m: float, north_m: float) -> float | None:
+        lat, lon = self.to_geodetic(east_m, north_m)
+        grid = self.grid_m(float(lat), float(lon))
+        return None if grid is None else self.base_m + grid
 
 
 @dataclass(frozen=True)

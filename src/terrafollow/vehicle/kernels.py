@@ -38,17 +38,20 @@ from numba import njit, prange  # noqa: E402
 llvm.set_option("terrafollow", "-runtime-memory-check-threshold=2048")
 llvm.set_option("terrafollow", "-vectorize-memory-check-threshold=2048")
 
-from terrafollow.vehicle.energy import (
-    _ISA_EXPONENT,
-    _LAPSE_RATE_KPM,
-    _SEA_LEVEL_DENSITY_KGPM3,
-    _SEA_LEVEL_TEMPERATURE_K,
+from terrafollow.vehicle.aero import (
+    GAS_CONSTANT_JPKGK,
+    LAPSE_RATE_KPM,
+    MIN_COURSE_SPEED_MPS,
+    PRESSURE_EXPONENT,
+    SEA_LEVEL_DENSITY_KGPM3,
+    SEA_LEVEL_PRESSURE_PA,
+    SEA_LEVEL_TEMPERATURE_K,
 )
 from terrafollow.vehicle.layout import *  # noqa: F403  (state rows and parameter entries, named in the kernels)
 
 _TINY = 1e-12
 _EPS_T = 1e-9
-_BLOCK = 128  # vehicles per thread task: their state (31 rows of 1 KiB) stays in L1/L2 through all steps
+_BLOCK = 128  # vehicles per thread task: their state (33 rows of 1 KiB) stays in L1/L2 through all steps
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -106,14 +109,42 @@ def _shape_vel_accel_xy(cmd_x, cmd_y, vx, vy, ax, ay, accel_max, jerk_max, dt):
     return ax + dx * s, ay + dy * s
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, rotor):
+    """``aero.drag_accel_mps2`` on floats."""
+    g = prm[P_G]
+    tn = math.sqrt(ux * ux + uy * uy + g * g)
+    zx, zy, zz = ux / tn, uy / tn, g / tn
+    sh = math.sqrt(vx * vx + vy * vy)
+    if sh > MIN_COURSE_SPEED_MPS:
+        inv = 1.0 / sh
+        hx, hy = vx * inv, vy * inv
+    else:
+        hx, hy = 1.0, 0.0
+    d = hx * zx + hy * zy
+    bx, by, bz = hx - d * zx, hy - d * zy, -d * zz
+    bn = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / bn, by / bn, bz / bn
+    yx, yy, yz = zy * bz - zz * by, zz * bx - zx * bz, zx * by - zy * bx
+    vbx = vx * bx + vy * by + vz * bz
+    vby = vx * yx + vy * yy + vz * yz
+    vbz = vx * zx + vy * zy + vz * zz
+    cq = -0.5 * rho / prm[P_MASS]
+    fx, fy = cq * prm[P_CDA] * abs(vbx) * vbx, cq * prm[P_CDA] * abs(vby) * vby
+    fz = cq * prm[P_CDA_UP] * abs(vbz) * vbz
+    if not rotor:
+        return fx * bx + fy * yx + fz * zx, fx * by + fy * yy + fz * zy, fx * bz + fy * yz + fz * zz
+    thrust_g = abs(1.0 + uz / g) * math.sqrt(1.0 + (ux * ux + uy * uy) / (g * g))
+    lin = -prm[P_ROTOR_DRAG] * math.sqrt(rho / SEA_LEVEL_DENSITY_KGPM3 * thrust_g)
+    return (fx * bx + fy * yx + fz * zx + lin * vx,
+            fx * by + fy * yy + fz * zy + lin * vy,
+            fx * bz + fy * yz + fz * zz + lin * vz)
+
+
 @njit(cache=True)
-def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho):
-    """One vehicle's electrical power (W): ``energy.power_components_w`` on floats."""
+def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho, dx, dy, dz):
+    """One vehicle's electrical power (W) with airframe drag ``d`` (N): ``energy.power_components_w`` on floats."""
     m = prm[P_MASS]
-    half_rho = 0.5 * rho
-    k_h = -half_rho * prm[P_CDA] * math.sqrt(vx * vx + vy * vy)
-    dx, dy = k_h * vx, k_h * vy
-    dz = -half_rho * prm[P_CDA_UP] * vz * abs(vz)
     fx, fy, fz = m * ax - dx, m * ay - dy, m * (az + prm[P_G]) - dz
     thrust = math.sqrt(fx * fx + fy * fy + fz * fz)
     v_hover = math.sqrt(thrust / (2.0 * prm[P_DISC] * rho))
@@ -139,10 +170,12 @@ def electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho):
 
 
 @njit(cache=True)
-def isa_density_kgpm3(alt_amsl_m):
-    """``energy.isa_density_kgpm3`` on one float."""
+def air_density_kgpm3(alt_amsl_m, temperature_k):
+    """``aero.air_density_kgpm3`` on one float; ``temperature_k`` NaN for the ISA temperature."""
     h = min(alt_amsl_m, 11000.0)
-    return _SEA_LEVEL_DENSITY_KGPM3 * (1.0 - _LAPSE_RATE_KPM * h / _SEA_LEVEL_TEMPERATURE_K) ** _ISA_EXPONENT
+    theta = 1.0 - LAPSE_RATE_KPM * h / SEA_LEVEL_TEMPERATURE_K
+    temperature = SEA_LEVEL_TEMPERATURE_K * theta if math.isnan(temperature_k) else temperature_k
+    return SEA_LEVEL_PRESSURE_PA * theta ** PRESSURE_EXPONENT / (GAS_CONSTANT_JPKGK * temperature)
 
 
 @njit(cache=True)
@@ -161,14 +194,14 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
     """
     kacc, iacc = prm[P_ACCZ_K], prm[P_ACCZ_I]
     kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
+    ki, imax = prm[P_VELXY_I], prm[P_VELXY_IMAX]
     speed_up, speed_dn, overspeed = prm[P_SPEED_UP], prm[P_SPEED_DN], prm[P_OVERSPEED]
     accel_z, max_decel_z, jerk_z = prm[P_ACCEL_Z], prm[P_MAX_DECEL_Z], prm[P_JERK_Z]
     accel_xy, jerk_xy, g = prm[P_ACCEL_XY], prm[P_JERK_XY], prm[P_G]
     h_max = g * prm[P_TAN_MAX]  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
-    cda_m, cda_up_m = -0.5 * prm[P_CDA] / prm[P_MASS], -0.5 * prm[P_CDA_UP] / prm[P_MASS]
     pi_loop = kacc > 0
     for i in range(lo, hi):  # the air density of the altitude at the start of the interval
-        x[RHO, i] = isa_density_kgpm3(x[PZ, i])
+        x[RHO, i] = air_density_kgpm3(x[PZ, i], prm[P_AIR_TEMP_K])
     m = hi - lo
     s_px, s_py, s_pz = x[PX, lo:hi].copy(), x[PY, lo:hi].copy(), x[PZ, lo:hi].copy()
     s_vx, s_vy, s_vz = x[VX, lo:hi].copy(), x[VY, lo:hi].copy(), x[VZ, lo:hi].copy()
@@ -179,6 +212,7 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
     s_adx, s_ady, s_adz = x[ADX, lo:hi].copy(), x[ADY, lo:hi].copy(), x[ADZ, lo:hi].copy()
     s_limx, s_limy, s_rho, s_alt = x[LIMX, lo:hi].copy(), x[LIMY, lo:hi].copy(), x[RHO, lo:hi].copy(), x[ALT_EST, lo:hi].copy()
     s_cx, s_cy, s_cz = x[CX, lo:hi].copy(), x[CY, lo:hi].copy(), x[CZ, lo:hi].copy()
+    s_ivx, s_ivy = x[IVX, lo:hi].copy(), x[IVY, lo:hi].copy()
     z_now = np.empty(m)
     for k in range(steps):
         dt = hs[k]
@@ -205,7 +239,8 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
             px, py, pz, vx, vy, vz = s_px[v], s_py[v], s_pz[v], s_vx[v], s_vy[v], s_vz[v]
             pdx, pdy, pdz, vdx, vdy, vdz = s_pdx[v], s_pdy[v], s_pdz[v], s_vdx[v], s_vdy[v], s_vdz[v]
             adx, ady, adz = s_adx[v], s_ady[v], s_adz[v]
-            lx, ly = s_limx[v], s_limy[v]
+            ux, uy, uz0 = s_ux[v], s_uy[v], s_uz[v]
+            lx, ly, ivx, ivy = s_limx[v], s_limy[v], s_ivx[v], s_ivy[v]
             dpx, dpy, dpz = vdx * dt + hh * adx, vdy * dt + hh * ady, vdz * dt + hh * adz
             dvx, dvy = adx * dt, ady * dt
             ex, ey = pdx - px, pdy - py
@@ -222,11 +257,18 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
             adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, max_decel_z), amax, jerk_z * gain, dt)
             adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, accel_xy, jerk_xy, dt)
 
-            rho = s_rho[v]
-            kd_h = cda_m * rho * math.sqrt(vx * vx + vy * vy)
-            gx, gy, gz = kd_h * vx, kd_h * vy, cda_up_m * rho * vz * abs(vz)
-            ucx = adx + kvh * (vdx + kxy * (pdx - px) - vx) - gx
-            ucy = ady + kvh * (vdy + kxy * (pdy - py) - vy) - gy
+            gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz0, s_rho[v], True)
+            erx, ery = vdx + kxy * (pdx - px) - vx, vdy + kxy * (pdy - py) - vy
+            grow = not (((ivx * lx + ivy * ly) > 0) & ((erx * lx + ery * ly) > 0))
+            ivx = ivx + ki * erx * dt if grow else ivx
+            ivy = ivy + ki * ery * dt if grow else ivy
+            i_len = math.sqrt(ivx * ivx + ivy * ivy)
+            clip = i_len > imax
+            ivx = ivx * (imax / i_len) if clip else ivx
+            ivy = ivy * (imax / i_len) if clip else ivy
+            s_ivx[v], s_ivy[v] = ivx, ivy
+            ucx = adx + kvh * erx + ivx
+            ucy = ady + kvh * ery + ivy
             atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
             h_len = math.sqrt(ucx * ucx + ucy * ucy)
             sat = h_len > h_max
@@ -234,9 +276,9 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
             s_limx[v] = ucx if sat else 0.0
             s_limy[v] = ucy if sat else 0.0
             ucx, ucy = ucx * scale, ucy * scale
-            ux = s_ux[v] + ah * (ucx - s_ux[v])
-            uy = s_uy[v] + ah * (ucy - s_uy[v])
-            uz0, jz = s_uz[v], s_jz[v]
+            ux = ux + ah * (ucx - ux)
+            uy = uy + ah * (ucy - uy)
+            jz = s_jz[v]
             eq = (kacc * (atz - gz) + jz) / (1.0 + kacc)
             uz_pi = eq + (uz0 - eq) * az_decay
             uz = uz_pi if pi_loop else (atz - gz) + (uz0 - (atz - gz)) * az_decay
@@ -261,9 +303,12 @@ def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end
     x[VDX, lo:hi], x[VDY, lo:hi], x[VDZ, lo:hi] = s_vdx, s_vdy, s_vdz
     x[ADX, lo:hi], x[ADY, lo:hi], x[ADZ, lo:hi], x[JZ, lo:hi] = s_adx, s_ady, s_adz, s_jz
     x[LIMX, lo:hi], x[LIMY, lo:hi], x[ALT_EST, lo:hi] = s_limx, s_limy, s_alt
-    x[CX, lo:hi], x[CY, lo:hi], x[CZ, lo:hi] = s_cx, s_cy, s_cz
+    x[CX, lo:hi], x[CY, lo:hi], x[CZ, lo:hi], x[IVX, lo:hi], x[IVY, lo:hi] = s_cx, s_cy, s_cz, s_ivx, s_ivy
+    mass = prm[P_MASS]
     for i in range(lo, hi):
-        power = electrical_power_w(prm, x[VX, i], x[VY, i], x[VZ, i], x[AX, i], x[AY, i], x[AZ, i], x[RHO, i])
+        vx, vy, vz, rho = x[VX, i], x[VY, i], x[VZ, i], x[RHO, i]
+        gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, x[UX, i], x[UY, i], x[UZ, i], rho, False)
+        power = electrical_power_w(prm, vx, vy, vz, x[AX, i], x[AY, i], x[AZ, i], rho, mass * gx, mass * gy, mass * gz)
         x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
         x[POWER, i] = power
 
