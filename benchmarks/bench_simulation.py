@@ -113,12 +113,13 @@ def main() -> None:
     setup = MissionSetup(cases=cases, replicates=1)
     grid = Grid.of(kp=[0.5, 1.0, 1.5, 2.0, 2.5], kd=[0.1, 0.5, 1.0, 1.5, 1.9], look_ahead_m=[0.0, 4.0, 8.0, 16.0])
     sweep = lambda: mission_sweep(grid, setup, workers=1, progress=False)  # noqa: E731
+    best = lambda r: {k: v for k, v in min(r.rows, key=lambda row: row["score"]).items() if k in grid.names}  # noqa: E731
     wall, median, cpu, result = runs(sweep)
     with reference_models():
         wall0, _, _, result0 = runs(sweep, 1)
     print(f"mission sweep, {len(grid)} configurations x {len(cases)} built-in 1 km routes, 1 process: {wall:.2f} s wall "
           f"best, {median:.2f} s median ({cpu:.2f} s CPU) vs NumPy {wall0:.2f} s: {wall0 / wall:.1f}x; same best: "
-          f"{min(result.rows, key=lambda r: r['score']) == min(result0.rows, key=lambda r: r['score'])}")
+          f"{best(result) == best(result0)}")
     print(machine())
 
 
