@@ -59,11 +59,6 @@ def test_repeated_dem_option_opens_every_tile(tmp_path, capsys):
 # -- start-up: --help imports no heavy library (issue 14) --------------------------------------------
 
 HEAVY = ("rasterio", "matplotlib", "pyproj", "scipy", "pymavlink", "dask", "distributed", "numba")
-# terrafollow.link's __init__ imports its runtime (pymavlink, PROJ) eagerly; the link split rewrites it,
-# after which it can be made lazy like terrafollow.terrain's and these marks removed (strict: they fail
-# as soon as the command gets light).
-_LINK_EAGER = pytest.mark.xfail(strict=True, reason="terrafollow.link/__init__ imports pymavlink eagerly")
-_LINK_COMMANDS = ("emulate", "fly")
 
 
 def _modules_after(code: str) -> dict[str, bool]:
@@ -78,8 +73,7 @@ def test_top_level_help_imports_no_command_module_and_no_numerics():
     assert not any(loaded.values()), loaded        # not even numpy
 
 
-@pytest.mark.parametrize("command", [pytest.param(c, marks=_LINK_EAGER) if c in _LINK_COMMANDS else c
-                                     for c in COMMANDS])
+@pytest.mark.parametrize("command", list(COMMANDS))
 def test_command_help_imports_no_heavy_library(command):
     loaded = _modules_after(f"from terrafollow.cli.main import main\ntry:\n    main([{command!r}, '--help'])\n"
                             "except SystemExit:\n    pass")

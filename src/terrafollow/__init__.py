@@ -5,7 +5,13 @@ metrics and figures. Subpackages follow that flow: ``terrain``, ``mission``, ``c
 ``vehicle``, ``sim``, ``link``, ``analysis``, ``tuning`` and ``cli``.
 """
 
-from terrafollow.errors import TerrafollowError
+import os
+
+# MAVLink 2 framing (signing needs it) for every pymavlink use in the package: mavutil reads this once,
+# when it is first imported, whichever module (link, replay, tuning) imports it first
+os.environ["MAVLINK20"] = "1"
+
+from terrafollow.errors import TerrafollowError  # noqa: E402
 
 __all__ = ["TerrafollowError", "__version__"]
 __version__ = "0.1.0"

@@ -15,7 +15,6 @@ import time
 
 from terrafollow.errors import ConfigurationError
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS
-from terrafollow.link.mav import COPTER_MODES, signing_key
 
 
 def _pair(text: str, what: str, second_default: float | str, second_type=float) -> tuple[float, float | str]:
@@ -98,6 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from terrafollow.link.emulator import Emulator, EmulatorConfig, Faults
+    from terrafollow.link.mav import COPTER_MODES, signing_key
 
     try:
         lat_s, lon_s = args.home.split(",")

@@ -15,11 +15,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-os.environ["MAVLINK20"] = "1"  # must precede the first pymavlink import: MAVLink 2 framing (signing needs it)
+from pymavlink import mavutil  # MAVLink 2 framing: terrafollow/__init__ sets MAVLINK20 before any import of it
 
-from pymavlink import mavutil  # noqa: E402
-
-from terrafollow.errors import ConfigurationError, LinkError  # noqa: E402
+from terrafollow.errors import ConfigurationError, LinkError
 
 mavutil.set_dialect("ardupilotmega")
 mavlink = mavutil.mavlink
