@@ -7,8 +7,9 @@ command line's ``--help`` and its light modules (``limits``, ``autopilot``) load
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from terrafollow._lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from terrafollow.link.config import FlyConfig
@@ -35,13 +36,4 @@ _MODULE_OF = {"FlyConfig": "config", "Emulator": "emulator", "EmulatorConfig": "
 __all__ = sorted(_MODULE_OF)
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _MODULE_OF)

@@ -9,8 +9,9 @@ vertical_datum="orthometric")``. Heights are never converted between vertical da
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from terrafollow._lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from terrafollow.terrain.builtin import BUILTIN_NAME, builtin_terrain
@@ -24,13 +25,4 @@ _MODULE_OF = {"BUILTIN_NAME": "builtin", "builtin_terrain": "builtin", "Vertical
 __all__ = sorted(_MODULE_OF)
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _MODULE_OF:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _MODULE_OF)
