@@ -9,9 +9,10 @@ vehicle axis, or Python floats for one vehicle), which stays the reference: the 
 
 Two differences of form, none of result: the time schedule of the physics steps (step lengths,
 where a command takes effect, whether GUID_TIMEOUT has run out) is the same for every vehicle,
-so it is worked out once and every vehicle is then stepped through it on its own; and the lean
-limit direction is kept per vehicle (the reference keeps it for the batch while any is saturated,
-which multiplies the others' moves by exactly 1).
+so it is worked out once, and each physics step then loops over the vehicles, 4 at a time in
+AVX2 registers (see ``_fly_block``: ~30 ns per vehicle-step on one core against ~100 for a
+branching loop per vehicle); and the lean limit direction is kept per vehicle (the reference keeps it for the
+batch while any is saturated, which multiplies the others' moves by exactly 1).
 Compiled with ``cache=True``: the first call in a fresh environment compiles (seconds), later
 processes load the machine code from numba's cache (``__pycache__``).
 """
@@ -19,9 +20,23 @@ processes load the machine code from numba's cache (``__pycache__``).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
-from numba import njit, prange
+
+# numba's OpenMP threads spin between parallel regions by default: on a machine shared with other
+# jobs the spinning thread takes the core the working one needs (4x slower advances measured on 2
+# busy cores); passive threads sleep instead (a user's own setting wins)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import llvmlite.binding as llvm  # noqa: E402
+from numba import njit, prange  # noqa: E402
+
+# LLVM vectorises the loop over vehicles only behind run-time checks that its ~40 arrays do not
+# overlap, more checks than its default budgets (8 and 128) allow; options of this process's LLVM,
+# read when a kernel compiles (a cached kernel loads as compiled)
+llvm.set_option("terrafollow", "-runtime-memory-check-threshold=2048")
+llvm.set_option("terrafollow", "-vectorize-memory-check-threshold=2048")
 
 from terrafollow.vehicle.aero import (
     GAS_CONSTANT_JPKGK,
@@ -36,20 +51,19 @@ from terrafollow.vehicle.layout import *  # noqa: F403  (state rows and paramete
 
 _TINY = 1e-12
 _EPS_T = 1e-9
+_BLOCK = 128  # vehicles per thread task: their state (33 rows of 1 KiB) stays in L1/L2 through all steps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _sqrt_controller(error, p, second_ord_lim, dt):
     abs_err = abs(error)
     linear_dist = second_ord_lim / (p * p)
-    if abs_err > linear_dist:
-        rate = math.sqrt(max(2.0 * second_ord_lim * (abs_err - 0.5 * linear_dist), 0.0))
-    else:
-        rate = abs_err * p
+    root = math.sqrt(max(2.0 * second_ord_lim * (abs_err - 0.5 * linear_dist), 0.0))
+    rate = root if abs_err > linear_dist else abs_err * p
     return math.copysign(min(rate, abs_err / dt), error)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _shape_vel_accel(vel_cmd, vel, accel, accel_min, accel_max, jerk_max, dt):
     vel_error = vel_cmd - vel
     kpa = jerk_max / (accel_max if vel_error > 0.0 else -accel_min)
@@ -58,10 +72,10 @@ def _shape_vel_accel(vel_cmd, vel, accel, accel_min, accel_max, jerk_max, dt):
     return accel + min(max(target - accel, -step), step)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _limit_accel_corner_xy(vx, vy, ax, ay, accel_max):
     length = math.sqrt(ax * ax + ay * ay)
-    if not length > accel_max:
+    if not length > accel_max:  # the usual case (LLVM makes it a select in the vehicle loop)
         return ax, ay
     pre = 2.0 * accel_max / max(length, _TINY) if length > 2.0 * accel_max else 1.0
     pax, pay = ax * pre, ay * pre
@@ -82,7 +96,7 @@ def _limit_accel_corner_xy(vx, vy, ax, ay, accel_max):
     return cx * cs + ux * new_along, cy * cs + uy * new_along
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _shape_vel_accel_xy(cmd_x, cmd_y, vx, vy, ax, ay, accel_max, jerk_max, dt):
     ex, ey = cmd_x - vx, cmd_y - vy
     err = math.sqrt(ex * ex + ey * ey)
@@ -95,7 +109,7 @@ def _shape_vel_accel_xy(cmd_x, cmd_y, vx, vy, ax, ay, accel_max, jerk_max, dt):
     return ax + dx * s, ay + dy * s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, rotor):
     """``aero.drag_accel_mps2`` on floats."""
     g = prm[P_G]
@@ -169,107 +183,134 @@ def _alpha(dt, tc):
     return 1.0 - math.exp(-dt / tc) if tc > 0 else 1.0
 
 
-@njit(cache=True)
-def _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
-                 duration_s):
-    """Vehicle ``i`` through the step schedule made by ``advance``; its column of ``x`` in place."""
+@njit(cache=True, error_model="numpy")
+def _fly_block(x, lo, hi, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
+               duration_s):
+    """Vehicles ``lo:hi`` through the step schedule made by ``advance``; their columns of ``x`` in place.
+
+    Physics steps outside, vehicles inside, so LLVM steps 4 vehicles per AVX2 instruction: the
+    loop has no jumps (the branches are selects, divisions do not check for zero) and each state
+    row is copied to an array of its own for the interval (rows of one array it cannot tell apart).
+    """
     kacc, iacc = prm[P_ACCZ_K], prm[P_ACCZ_I]
-    cx, cy, cz = x[CX, i], x[CY, i], x[CZ, i]
-    px, py, pz, vx, vy, vz = x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i]
-    ax, ay, az = x[AX, i], x[AY, i], x[AZ, i]
-    ux, uy, uz, jz = x[UX, i], x[UY, i], x[UZ, i], x[JZ, i]
-    pdx, pdy, pdz, vdx, vdy, vdz = x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i]
-    adx, ady, adz = x[ADX, i], x[ADY, i], x[ADZ, i]
-    lx, ly = x[LIMX, i], x[LIMY, i]
-    ivx, ivy = x[IVX, i], x[IVY, i]
-    rho = air_density_kgpm3(x[PZ, i], prm[P_AIR_TEMP_K])  # the air density of the altitude at the start of the interval
-    alt_est = x[ALT_EST, i]
     kxy, kz, kvh, kvz = prm[P_POSXY], prm[P_POSZ], prm[P_VELXY], prm[P_VELZ]
     ki, imax = prm[P_VELXY_I], prm[P_VELXY_IMAX]
+    speed_up, speed_dn, overspeed = prm[P_SPEED_UP], prm[P_SPEED_DN], prm[P_OVERSPEED]
+    accel_z, max_decel_z, jerk_z = prm[P_ACCEL_Z], prm[P_MAX_DECEL_Z], prm[P_JERK_Z]
+    accel_xy, jerk_xy, g = prm[P_ACCEL_XY], prm[P_JERK_XY], prm[P_G]
+    h_max = g * prm[P_TAN_MAX]  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
+    pi_loop = kacc > 0
+    for i in range(lo, hi):  # the air density of the altitude at the start of the interval
+        x[RHO, i] = air_density_kgpm3(x[PZ, i], prm[P_AIR_TEMP_K])
+    m = hi - lo
+    s_px, s_py, s_pz = x[PX, lo:hi].copy(), x[PY, lo:hi].copy(), x[PZ, lo:hi].copy()
+    s_vx, s_vy, s_vz = x[VX, lo:hi].copy(), x[VY, lo:hi].copy(), x[VZ, lo:hi].copy()
+    s_ax, s_ay, s_az = x[AX, lo:hi].copy(), x[AY, lo:hi].copy(), x[AZ, lo:hi].copy()
+    s_ux, s_uy, s_uz, s_jz = x[UX, lo:hi].copy(), x[UY, lo:hi].copy(), x[UZ, lo:hi].copy(), x[JZ, lo:hi].copy()
+    s_pdx, s_pdy, s_pdz = x[PDX, lo:hi].copy(), x[PDY, lo:hi].copy(), x[PDZ, lo:hi].copy()
+    s_vdx, s_vdy, s_vdz = x[VDX, lo:hi].copy(), x[VDY, lo:hi].copy(), x[VDZ, lo:hi].copy()
+    s_adx, s_ady, s_adz = x[ADX, lo:hi].copy(), x[ADY, lo:hi].copy(), x[ADZ, lo:hi].copy()
+    s_limx, s_limy, s_rho, s_alt = x[LIMX, lo:hi].copy(), x[LIMY, lo:hi].copy(), x[RHO, lo:hi].copy(), x[ALT_EST, lo:hi].copy()
+    s_cx, s_cy, s_cz = x[CX, lo:hi].copy(), x[CY, lo:hi].copy(), x[CZ, lo:hi].copy()
+    s_ivx, s_ivy = x[IVX, lo:hi].copy(), x[IVY, lo:hi].copy()
+    z_now = np.empty(m)
     for k in range(steps):
         dt = hs[k]
         j = take[k]
         if j >= 0:
-            cx, cy, cz = commands[j, i, 0], commands[j, i, 1], commands[j, i, 2]
-        if use[k]:
-            ccx, ccy, ccz = cx, cy, cz
-        else:
-            ccx = ccy = ccz = 0.0
+            for v in range(m):
+                s_cx[v], s_cy[v], s_cz[v] = commands[j, lo + v, 0], commands[j, lo + v, 1], commands[j, lo + v, 2]
+        on = use[k]
         hh = 0.5 * dt * dt
-        dpx, dpy, dpz = vdx * dt + hh * adx, vdy * dt + hh * ady, vdz * dt + hh * adz
-        dvx, dvy = adx * dt, ady * dt
-        ex, ey = pdx - px, pdy - py
-        wx, wy = vdx + kxy * ex - vx, vdy + kxy * ey - vy
-        if (dpx * lx + dpy * ly) > 0 and (ex * lx + ey * ly) > 0:
-            dpx, dpy = dpx * 0.0, dpy * 0.0
-        if (dvx * lx + dvy * ly) > 0 and (wx * lx + wy * ly) > 0 and (vdx * lx + vdy * ly) >= 0:
-            dvx, dvy = dvx * 0.0, dvy * 0.0
-        pdx, pdy, pdz = pdx + dpx, pdy + dpy, pdz + dpz
-        vdx, vdy, vdz = vdx + dvx, vdy + dvy, vdz + adz * dt
-
-        if vdz > prm[P_SPEED_UP]:
-            gain = (prm[P_OVERSPEED] / prm[P_SPEED_UP]) * vdz
-        elif vdz < -prm[P_SPEED_DN]:
-            gain = (-prm[P_OVERSPEED] / prm[P_SPEED_DN]) * vdz
-        else:
-            gain = 1.0
-        amax = prm[P_ACCEL_Z] * gain
-        adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, prm[P_MAX_DECEL_Z]), amax, prm[P_JERK_Z] * gain, dt)
-        adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, prm[P_ACCEL_XY], prm[P_JERK_XY], dt)
-
-        gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, True)
-        erx, ery = vdx + kxy * (pdx - px) - vx, vdy + kxy * (pdy - py) - vy
-        if not ((ivx * lx + ivy * ly) > 0 and (erx * lx + ery * ly) > 0):
-            ivx, ivy = ivx + ki * erx * dt, ivy + ki * ery * dt
-        i_len = math.sqrt(ivx * ivx + ivy * ivy)
-        if i_len > imax:
-            ivx, ivy = ivx * (imax / i_len), ivy * (imax / i_len)
-        ucx = adx + kvh * erx + ivx
-        ucy = ady + kvh * ery + ivy
-        atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
-        h_max = prm[P_G] * prm[P_TAN_MAX]  # AC_PosControl limits the acceleration target to g tan(ANGLE_MAX)
-        h_len = math.sqrt(ucx * ucx + ucy * ucy)
-        if h_len > h_max:
-            lx, ly = ucx, ucy
-            scale = h_max / max(h_len, 1e-12)
-            ucx, ucy = ucx * scale, ucy * scale
-        else:
-            lx = ly = 0.0
-        ux = ux + a_h[k] * (ucx - ux)
-        uy = uy + a_h[k] * (ucy - uy)
-        if kacc > 0:
-            eq = (kacc * (atz - gz) + jz) / (1.0 + kacc)
-            uz_new = eq + (uz - eq) * a_z[k]
-            jz = jz + iacc * (atz - uz_new - gz) * dt
-            uz = uz_new
-        else:
-            uz = (atz - gz) + (uz - (atz - gz)) * a_z[k]
-
-        tilt_gain = 1.0 + uz / prm[P_G]  # the lean atan(a_h / g) on a thrust that also lifts a_z
-        ax, ay, az = ux * tilt_gain + gx, uy * tilt_gain + gy, uz + gz
-        px, py, pz = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz + vz * dt + hh * az
-        vx, vy, vz = vx + ax * dt, vy + ay * dt, vz + az * dt
+        ah, az_decay, aalt = a_h[k], a_z[k], a_alt[k]
         # altitude estimate: the true altitude sensing_delay_s ago (time-stamped history), low-passed
-        hist_z[end0 + k, i] = pz
         last, j0 = end0 + k, lo_at[k]
         target = hist_t[last] - prm[P_SENSE_DELAY]
-        t0, z0 = hist_t[j0], hist_z[j0, i]
-        if j0 == last or t0 >= target:
-            delayed = z0
-        else:
-            delayed = z0 + (target - t0) / (hist_t[j0 + 1] - t0) * (hist_z[j0 + 1, i] - z0)
-        alt_est = alt_est + a_alt[k] * (delayed - alt_est)
-    x[PX, i], x[PY, i], x[PZ, i], x[VX, i], x[VY, i], x[VZ, i] = px, py, pz, vx, vy, vz
-    x[AX, i], x[AY, i], x[AZ, i], x[UX, i], x[UY, i], x[UZ, i], x[JZ, i] = ax, ay, az, ux, uy, uz, jz
-    x[PDX, i], x[PDY, i], x[PDZ, i], x[VDX, i], x[VDY, i], x[VDZ, i] = pdx, pdy, pdz, vdx, vdy, vdz
-    x[ADX, i], x[ADY, i], x[ADZ, i], x[LIMX, i], x[LIMY, i] = adx, ady, adz, lx, ly
-    x[CX, i], x[CY, i], x[CZ, i], x[RHO, i], x[ALT_EST, i] = cx, cy, cz, rho, alt_est
-    x[IVX, i], x[IVY, i] = ivx, ivy
-    gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz, rho, False)
-    m = prm[P_MASS]
-    power = electrical_power_w(prm, vx, vy, vz, ax, ay, az, rho, m * gx, m * gy, m * gz)
-    x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
-    x[POWER, i] = power
+        t0 = hist_t[j0]
+        hold = j0 == last or t0 >= target
+        frac = 0.0 if hold else (target - t0) / (hist_t[j0 + 1] - t0)
+        j1 = j0 if hold else j0 + 1
+        z0_now, z1_now = j0 == last, j1 == last  # the entry this step writes: this step's altitude
+        hz0, hz1 = hist_z[j0], hist_z[j1]
+        for v in range(m):
+            ccx = s_cx[v] if on else 0.0
+            ccy = s_cy[v] if on else 0.0
+            ccz = s_cz[v] if on else 0.0
+            px, py, pz, vx, vy, vz = s_px[v], s_py[v], s_pz[v], s_vx[v], s_vy[v], s_vz[v]
+            pdx, pdy, pdz, vdx, vdy, vdz = s_pdx[v], s_pdy[v], s_pdz[v], s_vdx[v], s_vdy[v], s_vdz[v]
+            adx, ady, adz = s_adx[v], s_ady[v], s_adz[v]
+            ux, uy, uz0 = s_ux[v], s_uy[v], s_uz[v]
+            lx, ly, ivx, ivy = s_limx[v], s_limy[v], s_ivx[v], s_ivy[v]
+            dpx, dpy, dpz = vdx * dt + hh * adx, vdy * dt + hh * ady, vdz * dt + hh * adz
+            dvx, dvy = adx * dt, ady * dt
+            ex, ey = pdx - px, pdy - py
+            wx, wy = vdx + kxy * ex - vx, vdy + kxy * ey - vy
+            keep_p = 0.0 if ((dpx * lx + dpy * ly) > 0) & ((ex * lx + ey * ly) > 0) else 1.0
+            keep_v = 0.0 if ((dvx * lx + dvy * ly) > 0) & ((wx * lx + wy * ly) > 0) & ((vdx * lx + vdy * ly) >= 0) else 1.0
+            pdx, pdy, pdz = pdx + dpx * keep_p, pdy + dpy * keep_p, pdz + dpz
+            vdx, vdy, vdz = vdx + dvx * keep_v, vdy + dvy * keep_v, vdz + adz * dt
+
+            gain_up = (overspeed / speed_up) * vdz
+            gain_dn = (-overspeed / speed_dn) * vdz
+            gain = gain_up if vdz > speed_up else (gain_dn if vdz < -speed_dn else 1.0)
+            amax = accel_z * gain
+            adz = _shape_vel_accel(ccz, vdz, adz, -min(amax, max_decel_z), amax, jerk_z * gain, dt)
+            adx, ady = _shape_vel_accel_xy(ccx, ccy, vdx, vdy, adx, ady, accel_xy, jerk_xy, dt)
+
+            gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, ux, uy, uz0, s_rho[v], True)
+            erx, ery = vdx + kxy * (pdx - px) - vx, vdy + kxy * (pdy - py) - vy
+            grow = not (((ivx * lx + ivy * ly) > 0) & ((erx * lx + ery * ly) > 0))
+            ivx = ivx + ki * erx * dt if grow else ivx
+            ivy = ivy + ki * ery * dt if grow else ivy
+            i_len = math.sqrt(ivx * ivx + ivy * ivy)
+            clip = i_len > imax
+            ivx = ivx * (imax / i_len) if clip else ivx
+            ivy = ivy * (imax / i_len) if clip else ivy
+            s_ivx[v], s_ivy[v] = ivx, ivy
+            ucx = adx + kvh * erx + ivx
+            ucy = ady + kvh * ery + ivy
+            atz = adz + kvz * (vdz + kz * (pdz - pz) - vz)
+            h_len = math.sqrt(ucx * ucx + ucy * ucy)
+            sat = h_len > h_max
+            scale = h_max / max(h_len, 1e-12) if sat else 1.0
+            s_limx[v] = ucx if sat else 0.0
+            s_limy[v] = ucy if sat else 0.0
+            ucx, ucy = ucx * scale, ucy * scale
+            ux = ux + ah * (ucx - ux)
+            uy = uy + ah * (ucy - uy)
+            jz = s_jz[v]
+            eq = (kacc * (atz - gz) + jz) / (1.0 + kacc)
+            uz_pi = eq + (uz0 - eq) * az_decay
+            uz = uz_pi if pi_loop else (atz - gz) + (uz0 - (atz - gz)) * az_decay
+            s_jz[v] = jz + iacc * (atz - uz_pi - gz) * dt if pi_loop else jz
+
+            tilt_gain = 1.0 + uz / g  # the lean atan(a_h / g) on a thrust that also lifts a_z
+            ax, ay, az = ux * tilt_gain + gx, uy * tilt_gain + gy, uz + gz
+            pz = pz + vz * dt + hh * az
+            s_px[v], s_py[v], s_pz[v] = px + vx * dt + hh * ax, py + vy * dt + hh * ay, pz
+            s_vx[v], s_vy[v], s_vz[v] = vx + ax * dt, vy + ay * dt, vz + az * dt
+            s_ax[v], s_ay[v], s_az[v], s_ux[v], s_uy[v], s_uz[v] = ax, ay, az, ux, uy, uz
+            s_pdx[v], s_pdy[v], s_pdz[v], s_vdx[v], s_vdy[v], s_vdz[v] = pdx, pdy, pdz, vdx, vdy, vdz
+            s_adx[v], s_ady[v], s_adz[v] = adx, ady, adz
+            z_now[v] = pz
+            z0 = pz if z0_now else hz0[lo + v]
+            delayed = z0 + frac * ((pz if z1_now else hz1[lo + v]) - z0)
+            s_alt[v] = s_alt[v] + aalt * (delayed - s_alt[v])
+        hist_z[last, lo:hi] = z_now
+    x[PX, lo:hi], x[PY, lo:hi], x[PZ, lo:hi], x[VX, lo:hi], x[VY, lo:hi], x[VZ, lo:hi] = s_px, s_py, s_pz, s_vx, s_vy, s_vz
+    x[AX, lo:hi], x[AY, lo:hi], x[AZ, lo:hi], x[UX, lo:hi], x[UY, lo:hi], x[UZ, lo:hi] = s_ax, s_ay, s_az, s_ux, s_uy, s_uz
+    x[PDX, lo:hi], x[PDY, lo:hi], x[PDZ, lo:hi] = s_pdx, s_pdy, s_pdz
+    x[VDX, lo:hi], x[VDY, lo:hi], x[VDZ, lo:hi] = s_vdx, s_vdy, s_vdz
+    x[ADX, lo:hi], x[ADY, lo:hi], x[ADZ, lo:hi], x[JZ, lo:hi] = s_adx, s_ady, s_adz, s_jz
+    x[LIMX, lo:hi], x[LIMY, lo:hi], x[ALT_EST, lo:hi] = s_limx, s_limy, s_alt
+    x[CX, lo:hi], x[CY, lo:hi], x[CZ, lo:hi], x[IVX, lo:hi], x[IVY, lo:hi] = s_cx, s_cy, s_cz, s_ivx, s_ivy
+    mass = prm[P_MASS]
+    for i in range(lo, hi):
+        vx, vy, vz, rho = x[VX, i], x[VY, i], x[VZ, i], x[RHO, i]
+        gx, gy, gz = drag_accel_mps2(prm, vx, vy, vz, x[UX, i], x[UY, i], x[UZ, i], rho, False)
+        power = electrical_power_w(prm, vx, vy, vz, x[AX, i], x[AY, i], x[AZ, i], rho, mass * gx, mass * gy, mass * gz)
+        x[ENERGY, i] = x[ENERGY, i] + 0.5 * (x[POWER, i] + power) * duration_s
+        x[POWER, i] = power
 
 
 @njit(cache=True)
@@ -333,9 +374,8 @@ def advance(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hist_t, his
     """
     steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, t, t_cmd, nxt, lo = _schedule(
         prm, t_s, t_cmd_s, duration_s, dt_s, due_s, hist_t, hist_lo, hist_n)
-    for i in range(x.shape[1]):
-        _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
-                     duration_s)
+    _fly_block(x, 0, x.shape[1], prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
+               duration_s)
     return t, t_cmd, nxt, lo, end0 + steps - lo
 
 
@@ -344,9 +384,11 @@ def advance_parallel(x, prm, t_s, t_cmd_s, duration_s, dt_s, due_s, commands, hi
     """``advance`` with the vehicles shared among numba's threads (worth it from ``PARALLEL_MIN_N``)."""
     steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, t, t_cmd, nxt, lo = _schedule(
         prm, t_s, t_cmd_s, duration_s, dt_s, due_s, hist_t, hist_lo, hist_n)
-    for i in prange(x.shape[1]):
-        _fly_vehicle(x, i, prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0, commands, hist_t, hist_z,
-                     duration_s)
+    n = x.shape[1]
+    blocks = (n + _BLOCK - 1) // _BLOCK
+    for b in prange(blocks):
+        _fly_block(x, b * _BLOCK, min(n, (b + 1) * _BLOCK), prm, steps, hs, take, use, a_h, a_z, a_alt, lo_at, end0,
+                   commands, hist_t, hist_z, duration_s)
     return t, t_cmd, nxt, lo, end0 + steps - lo
 
 
