@@ -286,7 +286,7 @@ def test_stopping_distance_matches_the_vehicle_model(alt_m):
 def test_climbing_top_speed_is_the_vehicle_models(alt_m):
     """Climbing at the stop threshold (4.5 m/s) the vehicle flies faster than level (the climb's thrust
     pushes harder at the lean limit); the check's climb side uses that speed."""
-    from terrafollow.safety.preflight import climbing_top_speed_mps
+    from terrafollow.vehicle.aero import climbing_top_speed_mps
     from terrafollow.vehicle import Multicopter
 
     veh = Multicopter(VehicleParams(), [[0.0, 0.0, alt_m]])

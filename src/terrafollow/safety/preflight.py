@@ -68,9 +68,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
-from terrafollow.vehicle.aero import air_density_kgpm3, drag_accel_mps2, max_level_speed_mps
+from terrafollow.vehicle.aero import climbing_top_speed_mps, max_level_speed_mps
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
-from terrafollow.vehicle.shaping import SCALAR_OPS
 
 # PreflightLimits is read to build `terrafollow check --help`: the geodesy (PROJ), mission (pymavlink)
 # and profile (matplotlib) modules are imported where a check runs.
@@ -358,28 +357,6 @@ def _reaction(speed_mps: float, v_limit_mps: float, limits: PreflightLimits, veh
     t_ramp = v_limit_mps / a_v
     z = np.where(w < t_ramp, 0.5 * a_v * w**2, 0.5 * a_v * t_ramp**2 + v_limit_mps * (w - t_ramp))
     return _Reaction(t, x, z)
-
-
-def climbing_top_speed_mps(vehicle: VehicleParams, alt_amsl_m: float, climb_mps: float) -> float:
-    """Top horizontal speed (m/s) at the lean limit while climbing steadily at ``climb_mps`` (m/s, < 0
-    descending) at ``alt_amsl_m`` (m): the vehicle model's steady state (``terrafollow.vehicle.aero``
-    drag in the body frame; AC_PosControl's lean limit g tan(ANGLE_MAX) on a thrust that also holds
-    the climb against its drag). ``climb_mps`` 0 gives ``max_level_speed_mps``."""
-    rho = float(air_density_kgpm3(alt_amsl_m, vehicle.air_temperature_c))
-    u_h = GRAVITY_MPS2 * math.tan(math.radians(vehicle.angle_max_deg))
-
-    def excess(v_mps: float) -> float:
-        u_z = 0.0
-        for _ in range(30):  # the thrust's vertical excess that holds the climb (a contraction)
-            g_x, _, g_z = drag_accel_mps2(SCALAR_OPS, vehicle, v_mps, 0.0, climb_mps, u_h, 0.0, u_z, rho)
-            u_z = -g_z
-        return u_h * (1.0 + u_z / GRAVITY_MPS2) + g_x
-
-    lo, hi = 0.0, 60.0
-    for _ in range(50):  # bisection: the excess falls with speed
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if excess(mid) < 0 else (mid, hi)
-    return 0.5 * (lo + hi)
 
 
 def conservative_ground(terrain, s: RouteSamples, ground: NDArray[np.float64], radius_m: float) -> NDArray[np.float64]:

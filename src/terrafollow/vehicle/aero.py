@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
-from terrafollow.vehicle.shaping import Ops
+from terrafollow.vehicle.shaping import SCALAR_OPS, Ops
 
 SEA_LEVEL_DENSITY_KGPM3 = 1.225
 SEA_LEVEL_TEMPERATURE_K = 288.15
@@ -129,4 +129,26 @@ def max_level_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike) -> NDArray
         mid = 0.5 * (lo + hi)
         over = level_flight_excess_mps2(params, mid, lean, rho) < 0
         lo, hi = np.where(over, lo, mid), np.where(over, mid, hi)
+    return 0.5 * (lo + hi)
+
+
+def climbing_top_speed_mps(vehicle: VehicleParams, alt_amsl_m: float, climb_mps: float) -> float:
+    """Top horizontal speed (m/s) at the lean limit while climbing steadily at ``climb_mps`` (m/s, < 0
+    descending) at ``alt_amsl_m`` (m): the vehicle model's steady state (the
+    drag in the body frame above; AC_PosControl's lean limit g tan(ANGLE_MAX) on a thrust that also holds
+    the climb against its drag). ``climb_mps`` 0 gives ``max_level_speed_mps``."""
+    rho = float(air_density_kgpm3(alt_amsl_m, vehicle.air_temperature_c))
+    u_h = GRAVITY_MPS2 * math.tan(math.radians(vehicle.angle_max_deg))
+
+    def excess(v_mps: float) -> float:
+        u_z = 0.0
+        for _ in range(30):  # the thrust's vertical excess that holds the climb (a contraction)
+            g_x, _, g_z = drag_accel_mps2(SCALAR_OPS, vehicle, v_mps, 0.0, climb_mps, u_h, 0.0, u_z, rho)
+            u_z = -g_z
+        return u_h * (1.0 + u_z / GRAVITY_MPS2) + g_x
+
+    lo, hi = 0.0, 60.0
+    for _ in range(50):  # bisection: the excess falls with speed
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if excess(mid) < 0 else (mid, hi)
     return 0.5 * (lo + hi)
