@@ -69,7 +69,7 @@ from numpy.typing import NDArray
 
 from terrafollow.errors import ConfigurationError, NoDataError, OutsideCoverageError
 from terrafollow.vehicle.aero import climbing_top_speed_mps, max_level_speed_mps
-from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
+from terrafollow.vehicle.params import VehicleParams
 
 # PreflightLimits is read to build `terrafollow check --help`: the geodesy (PROJ), mission (pymavlink)
 # and profile (matplotlib) modules are imported where a check runs.
