@@ -7,7 +7,9 @@ safety stop with its own reason:
 - **no progress**: the distance flown along the route (:func:`along_route_m`) has not grown by
   ``PROGRESS_STEP_M`` for longer than :func:`progress_bound_s` (derived from the commanded speed, or
   ``FlyConfig.progress_timeout_s``). While the controller stops horizontally to climb or descend
-  (its vertical stop rule), a change of altitude by ``PROGRESS_STEP_ALT_M`` is progress too;
+  (its vertical stop rule), a change of altitude by ``PROGRESS_STEP_ALT_M`` is progress too; within
+  ``PROGRESS_STEP_M`` of the route's end there is nothing left to progress along (AUTO brakes onto
+  its last waypoint, holds there or turns for the plan's RTL);
 - **on the ground**: EXTENDED_SYS_STATE reports MAV_LANDED_STATE_ON_GROUND (ArduCopter's land
   detector) after following began; then LAND, which disarms a vehicle on the ground;
 - **ground contact**: a STATUSTEXT announcing a crash or ground contact (SITL's "SIM Hit ground",
@@ -102,6 +104,10 @@ class ProgressWatchdog:
         """Safety stop if no progress for ``bound_s`` with waypoint ``target`` being flown to (index
         into the route); ``vertical_phase``: the horizontal motion is stopped on purpose."""
         along = along_route_m(self.route, target, s.east_m, s.north_m)
+        if along >= self.route.length_m - PROGRESS_STEP_M:
+            # the whole route flown: braking onto the last waypoint, holding there or turning for the
+            # plan's RTL is not a stall (the ground checks still watch it)
+            self._since_s = s.t_s
         stalled_s = self.update(s.t_s, along, s.alt_m, vertical_phase)
         if stalled_s > self.bound_s:
             return SafetyStop(f"no progress along the route for {stalled_s:.0f} s (bound {self.bound_s:.0f} s; "
