@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
-from terrafollow.vehicle.shaping import SCALAR_OPS, Ops
+from terrafollow.vehicle.shaping import NUMPY_OPS, SCALAR_OPS, Ops
 
 SEA_LEVEL_DENSITY_KGPM3 = 1.225
 SEA_LEVEL_TEMPERATURE_K = 288.15
@@ -95,8 +95,6 @@ def drag_force_n(params: VehicleParams, velocity_mps: ArrayLike, density_kgpm3: 
     """Drag force (N, shape (N, 3) ENU) at airspeed (m/s, (N, 3)) and density (kg/m^3, (N,)); the
     attitude from ``thrust_accel_mps2`` (N, 3), level hover thrust if None; ``rotor`` as in
     ``drag_accel_mps2``."""
-    from terrafollow.vehicle.shaping import NUMPY_OPS
-
     v = np.atleast_2d(np.asarray(velocity_mps, dtype=float))
     u = np.zeros_like(v) if thrust_accel_mps2 is None else np.atleast_2d(np.asarray(thrust_accel_mps2, dtype=float))
     rho = np.broadcast_to(np.asarray(density_kgpm3, dtype=float), v.shape[:1])
