@@ -473,7 +473,7 @@ def check_mission(terrain, mission: Mission, limits: PreflightLimits = Preflight
     v_top, alt_top = float(np.min(tops)), float(alts[int(np.argmin(tops))])
     speed = min(limits.speed_mps, v_top)
     climb_stop_mps = limits.stop_fraction * limits.max_climb_mps
-    v_climb = min(climbing_top_speed_mps(vehicle, float(a), climb_stop_mps) for a in alts)
+    v_climb = float(np.min(climbing_top_speed_mps(vehicle, alts, climb_stop_mps)))
     speed_up = min(limits.speed_mps, v_climb)
     if limits.speed_mps > v_top:
         findings.append(_finding(Severity.WARNING, "speed-capped",

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
-from terrafollow.vehicle.shaping import NUMPY_OPS, SCALAR_OPS, Ops
+from terrafollow.vehicle.shaping import NUMPY_OPS, Ops
 
 SEA_LEVEL_DENSITY_KGPM3 = 1.225
 SEA_LEVEL_TEMPERATURE_K = 288.15
@@ -102,51 +102,34 @@ def drag_force_n(params: VehicleParams, velocity_mps: ArrayLike, density_kgpm3: 
     return params.mass_kg * np.column_stack([gx, gy, gz])
 
 
-def level_flight_excess_mps2(params: VehicleParams, speed_mps: ArrayLike, lean_rad: float,
-                             density_kgpm3: ArrayLike) -> NDArray[np.float64]:
-    """Horizontal thrust minus drag (m/s^2) in level flight at ``speed_mps`` leaning ``lean_rad``
-    forward: thrust holds the weight less the lift the leaning body's drag gives."""
-    v = np.asarray(speed_mps, dtype=float)
-    rho = np.asarray(density_kgpm3, dtype=float)
-    c, s = math.cos(lean_rad), math.sin(lean_rad)
-    fwd = 0.5 * rho / params.mass_kg * params.drag_area_m2 * (v * c) ** 2  # along body x (forward, down)
-    up = 0.5 * rho / params.mass_kg * params.drag_area_up_m2 * (v * s) ** 2  # along the thrust axis
-    lift = fwd * s - up * c
-    thrust_g = np.maximum(1.0 - lift / GRAVITY_MPS2, 0.0) / c
-    drag = fwd * c + up * s + params.rotor_drag_per_s * np.sqrt(rho / SEA_LEVEL_DENSITY_KGPM3 * thrust_g) * v
-    return (GRAVITY_MPS2 - lift) * math.tan(lean_rad) - drag
-
-
 def max_level_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike) -> NDArray[np.float64]:
     """Top speed (m/s) in level flight at the lean limit, where drag takes all the horizontal thrust,
     at altitude (m AMSL, any shape) in the vehicle's air (``air_temperature_c``)."""
-    rho = air_density_kgpm3(alt_amsl_m, params.air_temperature_c)
-    lean = math.radians(params.angle_max_deg)
-    lo, hi = np.zeros_like(rho), np.full_like(rho, 60.0)
-    for _ in range(60):  # bisection: the excess falls monotonically with speed
-        mid = 0.5 * (lo + hi)
-        over = level_flight_excess_mps2(params, mid, lean, rho) < 0
-        lo, hi = np.where(over, lo, mid), np.where(over, mid, hi)
-    return 0.5 * (lo + hi)
+    return climbing_top_speed_mps(params, alt_amsl_m, 0.0)
 
 
-def climbing_top_speed_mps(vehicle: VehicleParams, alt_amsl_m: float, climb_mps: float) -> float:
+def climbing_top_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike, climb_mps: float) -> NDArray[np.float64]:
     """Top horizontal speed (m/s) at the lean limit while climbing steadily at ``climb_mps`` (m/s, < 0
-    descending) at ``alt_amsl_m`` (m): the vehicle model's steady state (the
+    descending) at altitude ``alt_amsl_m`` (m AMSL, any shape): the vehicle model's steady state (the
     drag in the body frame above; AC_PosControl's lean limit g tan(ANGLE_MAX) on a thrust that also holds
-    the climb against its drag). ``climb_mps`` 0 gives ``max_level_speed_mps``."""
-    rho = float(air_density_kgpm3(alt_amsl_m, vehicle.air_temperature_c))
-    u_h = GRAVITY_MPS2 * math.tan(math.radians(vehicle.angle_max_deg))
+    the climb against its drag, less the lift a leaning body's drag gives)."""
+    rho = np.asarray(air_density_kgpm3(alt_amsl_m, params.air_temperature_c), dtype=float)
+    u_h = GRAVITY_MPS2 * math.tan(math.radians(params.angle_max_deg))
 
-    def excess(v_mps: float) -> float:
-        u_z = 0.0
-        for _ in range(30):  # the thrust's vertical excess that holds the climb (a contraction)
-            g_x, _, g_z = drag_accel_mps2(SCALAR_OPS, vehicle, v_mps, 0.0, climb_mps, u_h, 0.0, u_z, rho)
+    # the thrust's vertical excess that holds the climb against the vertical drag, a contraction; in
+    # level flight that drag (the leaning body's lift) does not depend on the thrust: two rounds are exact
+    rounds = 2 if climb_mps == 0 else 30
+
+    def excess(v_mps: NDArray[np.float64]) -> NDArray[np.float64]:
+        u_z = np.zeros_like(v_mps)
+        for _ in range(rounds):
+            g_x, _, g_z = drag_accel_mps2(NUMPY_OPS, params, v_mps, 0.0, climb_mps, u_h, 0.0, u_z, rho)
             u_z = -g_z
         return u_h * (1.0 + u_z / GRAVITY_MPS2) + g_x
 
-    lo, hi = 0.0, 60.0
+    lo, hi = np.zeros_like(rho), np.full_like(rho, 60.0)
     for _ in range(50):  # bisection: the excess falls with speed
         mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if excess(mid) < 0 else (mid, hi)
+        over = excess(mid) < 0
+        lo, hi = np.where(over, lo, mid), np.where(over, mid, hi)
     return 0.5 * (lo + hi)

@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.errors import ConfigurationError
 from terrafollow.vehicle import layout
-from terrafollow.vehicle.aero import air_density_kgpm3, drag_accel_mps2
+from terrafollow.vehicle.aero import air_density_kgpm3, drag_accel_mps2, drag_force_n
 from terrafollow.vehicle.energy import power_components_w
 from terrafollow.vehicle.params import GRAVITY_MPS2, VehicleParams
 from terrafollow.vehicle.shaping import (
@@ -108,9 +108,7 @@ class ReferenceMulticopter:
         rho = air_density_kgpm3(p[:, 2], params.air_temperature_c)
         thrust = a0.copy()  # the thrust that holds the acceleration against the drag at that attitude
         for _ in range(3):
-            drag = np.column_stack(drag_accel_mps2(NUMPY_OPS, params, v0[:, 0], v0[:, 1], v0[:, 2],
-                                                   thrust[:, 0], thrust[:, 1], thrust[:, 2], rho))
-            thrust = a0 - drag
+            thrust = a0 - drag_force_n(params, v0, rho, thrust) / params.mass_kg
         for i, axis in enumerate("xyz"):  # a vehicle already moving: its last command was that velocity
             s[f"v{axis}"] = conv(v0[:, i])
             s[f"vd{axis}"] = s[f"c{axis}"] = conv(vd0[:, i])
@@ -325,8 +323,7 @@ class ReferenceMulticopter:
     @property
     def drag_n(self) -> Array:
         """Aerodynamic drag force (N, 3) in still air at the current velocity and attitude, N."""
-        c = self._vec("vx", "vy", "vz", "ux", "uy", "uz", "rho").T
-        return self.params.mass_kg * np.column_stack(drag_accel_mps2(NUMPY_OPS, self.params, *c))
+        return drag_force_n(self.params, self.velocity_mps, self._vec("rho"), self._vec("ux", "uy", "uz"))
 
     @property
     def power_w(self) -> Array:
