@@ -38,13 +38,14 @@ def record(run):
     return folder, read_record(folder / "fly.tlog", folder / "autopilot")
 
 
-def replay_closed(run, vehicle=SITL):
+def replay_closed(run, vehicle=SITL, recorded_latency=True):
+    """The recording re-flown; ``recorded_latency`` False: at the vehicle's constant command latency."""
     dems, mission, ctrl = CASES[run]
     folder, rec = record(run)
     params = ControllerParams(target_agl_m=40.0, max_v_hor_mps=9.0, steering="leg", **ctrl)
     with Terrain.open([shared_file(*d) for d in dems]) as terrain:
         return closed_loop(terrain, load_mission(shared_file(*mission)), params, vehicle,
-                           read_flight_log(folder / "fly.csv"), rec)
+                           read_flight_log(folder / "fly.csv"), rec if recorded_latency else None)
 
 
 def assert_within_fidelity_bounds(r):
@@ -77,7 +78,7 @@ def test_closed_loop_slope_flight_at_its_recorded_latencies():
 
     run = "calicanto_slope_paper_L8"
     _, rec = record(run)
-    runs = [replace_latency(run, replace(SITL, command_latency_s=float(lat)))
+    runs = [replay_closed(run, replace(SITL, command_latency_s=float(lat)), recorded_latency=False)
             for lat in np.nanpercentile(rec.latency_s, [10, 50, 90])]
     real = runs[0].recorded_metrics
     for r in runs:
@@ -86,16 +87,6 @@ def test_closed_loop_slope_flight_at_its_recorded_latencies():
     for attr in ("agl_error_std_m", "agl_error_abs_p99_m"):
         spread = [getattr(r.simulated_metrics, attr) / getattr(real, attr) for r in runs]
         assert 0.8 <= min(spread) and max(spread) <= 1.7, (attr, spread)
-
-
-def replace_latency(run, vehicle):
-    """``replay_closed`` at the vehicle's constant command latency instead of the recorded one."""
-    dems, mission, ctrl = CASES[run]
-    folder, _ = record(run)
-    params = ControllerParams(target_agl_m=40.0, max_v_hor_mps=9.0, steering="leg", **ctrl)
-    with Terrain.open([shared_file(*d) for d in dems]) as terrain:
-        return closed_loop(terrain, load_mission(shared_file(*mission)), params, vehicle,
-                           read_flight_log(folder / "fly.csv"))
 
 
 @pytest.mark.shared_data
