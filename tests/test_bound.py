@@ -56,7 +56,54 @@ def test_pareto_front_trades_error_for_time():
     rms = [f.rms_m for f in front]
     assert times == sorted(times)
     assert all(a >= b - 1e-3 for a, b in zip(rms, rms[1:]))
-    assert front[-1].rms_m <= 0.25
+    end = front[-1]  # the end of the trade-off: within 0.25 m RMS at the samples
+    dt = np.diff(end.time_s)
+    at_samples = np.sqrt(np.sum(dt * (end.agl_error_m[1:] ** 2 + end.agl_error_m[:-1] ** 2) / 2) / end.flight_time_s)
+    assert at_samples <= 0.25
+    # measured along the flight it is worse: slowing for the ramp, the climb lags the kink between the samples
+    assert end.rms_m > at_samples
+
+
+def test_the_error_is_measured_against_the_ground_between_the_samples():
+    """Ridges 1 m high (A sin^2) every 10 m, their crests half-way between 10 m samples: at the samples the
+    ground is flat. Following them at ~10 m/s would take about 2 pi^2 A / (1 s)^2 ~ 20 m/s^2 of vertical
+    acceleration (1 allowed), so the optimum flies level. Its objective takes each interval by Simpson's rule
+    (the ends and the middle, a crest: mean 2A/3), so it flies at 2A/3 above the samples' ground; measured
+    against the DEM every metre that is A sqrt(3/8 - 2/3 + 4/9) = 0.39 A RMS and at least 2A/3 at worst, where a
+    measurement at the samples alone would see a level flight over level ground."""
+    amplitude = 1.0
+
+    def ridges(east_m, north_m):
+        e = np.asarray(east_m, float)
+        return amplitude * np.sin(np.pi * e / 10.0) ** 2, np.ones(e.shape, bool)
+
+    problem = BoundProblem.from_route(ROUTE, ridges, AGL_M, step_m=10.0)
+    best = solve_bound(problem, problem.min_time_s() * 1.0001)
+    assert np.max(np.abs(problem.ground_m)) < 1e-9  # the samples see flat ground
+    cruise = (best.distance_m > 300) & (best.distance_m < 1400)  # the last samples are free to end anywhere
+    np.testing.assert_allclose(best.agl_error_m[cruise], 2 * amplitude / 3, atol=0.02)
+    assert best.rms_m == pytest.approx(amplitude * np.sqrt(3 / 8 - 2 / 3 + 4 / 9), rel=0.05)
+    assert best.max_abs_m >= 2 * amplitude / 3 - 0.01
+
+
+def test_the_overspeed_gain_never_raises_the_acceleration_limit_where_the_climb_changes_sign():
+    """A V-shaped valley (60 % down, then up) at the fastest flight: the descent turns into a climb. ArduCopter
+    raises its vertical limits only above WPNAV_SPEED_UP/DN; crossing the hover, the limits are the base ones all
+    along the interval, whichever climb rates its ends have."""
+    def valley(east_m, north_m):
+        e = np.asarray(east_m, float)
+        return 0.6 * np.abs(e - 750.0), np.ones(e.shape, bool)
+
+    problem = BoundProblem.from_route(ROUTE, valley, AGL_M, step_m=10.0)
+    best = solve_bound(problem, problem.min_time_s() * 1.0001)
+    lim = problem.limits
+    w, a = best.climb_mps, best.accel_up_mps2
+    cross = 1 + np.flatnonzero(w[1:-1] * w[2:] <= 0)  # the start (a hover) aside
+    assert cross.size > 0 and np.max(np.abs(w)) > 2 * lim.speed_up_mps  # fast both ways around the crossing
+    tol = 1e-4
+    assert np.all(np.abs(a[cross]) <= lim.accel_z_mps2 + tol) and np.all(np.abs(a[cross + 1]) <= lim.accel_z_mps2 + tol)
+    dt = np.diff(best.time_s)
+    assert np.all(np.abs(np.diff(a))[cross] <= lim.jerk_z_mps3 * dt[cross] + tol)
 
 
 @pytest.mark.shared_data

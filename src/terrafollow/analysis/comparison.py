@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.analysis.bound import BoundProblem, BoundSolution, solve_bound
+from terrafollow.analysis.bound import BoundProblem, BoundSolution, solve_bound, trajectory_error_m
 from terrafollow.analysis.metrics import along_track_m, flight_metrics
 from terrafollow.control import ControllerSpec, Route
 from terrafollow.sim.simulator import simulate
@@ -76,9 +76,11 @@ def simulated_flight(label: str, terrain: Terrain, mission: Mission, params: Con
 def bound_flight(solution: BoundSolution, problem: BoundProblem, period_s: float = 0.2) -> Flight:
     """The bound's optimal flight resampled every ``period_s`` in time, as a :class:`Flight`."""
     t = np.arange(0.0, solution.flight_time_s + 1e-9, period_s)
-    s = np.interp(t, solution.time_s, solution.distance_m)
-    h = np.interp(t, solution.time_s, solution.height_m)
-    agl = h - np.interp(s, problem.distance_m, problem.ground_m)
+    fine_t, fine_e = trajectory_error_m(problem, solution)  # along the trajectory, against the DEM between samples
+    fine_s = problem.distance_m if problem.fine_distance_m is None else problem.fine_distance_m
+    s = np.interp(t, fine_t, fine_s)
+    agl = np.interp(t, fine_t, fine_e) + problem.target_agl_m
+    h = solution.height_at_time_m(t)
     speed = np.interp(t, solution.time_s, solution.speed_mps)
     figs = _figures(agl, problem.target_agl_m, period_s, solution.flight_time_s,
                     float(np.sum(np.abs(np.diff(h)))), math.nan)
