@@ -134,8 +134,6 @@ def _tuning_cases():
 PREVIEW_MISSES = {
     "heldout-jacksboro-1": "AGL error std 0.157 m against 0.5 x the paper's 0.263 m",
     "train-bigtujunga-0": "AGL error std 0.433 m against 0.5 x the paper's 0.821 m",
-    "train-calicanto-1": "flight time 107.0 s against the paper's 106.4 s (+0.5 % allowed)",
-    "train-jacksboro-1": "flight time 104.4 s against the paper's 103.8 s (+0.5 % allowed)",
 }
 
 
@@ -163,9 +161,7 @@ def test_preview_beats_the_paper_controller_on_every_tuning_route(case):
 @pytest.mark.shared_data
 @pytest.mark.parametrize("name, dems, kml", [
     ("mulhacen", ("N37W004.hgt", "N36W004.hgt"), "mulhacen_mountain.kml"),
-    pytest.param("bigtujunga", ("srtm_bigtujunga30m_utm11.tif",), "bigtujunga_steep.kml",
-                 marks=pytest.mark.xfail(strict=True, reason="check predicts 587 s, the vehicle model (SITL's drag "
-                                                             "law, issue 8) flies 618 s: 5.3 % against 5 %")),
+    ("bigtujunga", ("srtm_bigtujunga30m_utm11.tif",), "bigtujunga_steep.kml"),
 ])
 def test_check_reports_the_plan_that_the_simulator_then_flies(name, dems, kml, capsys):
     dem = [str(shared_file("dem", d)) for d in dems]

@@ -40,6 +40,7 @@ carries no velocity).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -219,6 +220,34 @@ def _fill_invalid(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[n
     return x[pick]
 
 
+_TOP_ALT_M = np.arange(-500.0, 6001.0, 500.0)
+_TOP_CLIMB_MPS = np.arange(-6.0, 6.01, 1.0)
+
+
+@functools.lru_cache(maxsize=8)
+def _top_speed_table(vehicle: Any) -> NDArray[np.float64]:
+    """The vehicle's lean-limited top speed (m/s) on the grid altitude (``_TOP_ALT_M``) x climb (``_TOP_CLIMB_MPS``)."""
+    from terrafollow.vehicle.aero import climbing_top_speed_mps
+
+    return np.stack([np.asarray(climbing_top_speed_mps(vehicle, _TOP_ALT_M, float(c)), float) for c in _TOP_CLIMB_MPS],
+                    axis=1)
+
+
+def top_speed_mps(vehicle: Any, alt_amsl_m: ArrayLike, climb_mps: ArrayLike) -> NDArray[np.float64]:
+    """Lean-limited top horizontal speed (m/s) at ``alt_amsl_m`` while climbing at ``climb_mps`` (same shape; < 0
+    descending), bilinear in the vehicle model's steady state (``vehicle.aero.climbing_top_speed_mps``): a
+    climb adds thrust at the same lean, so more speed (on the SITL model 10.2 m/s level, 12.2 climbing at 4.5 m/s,
+    7.6 descending at 5 at 300 m)."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    table = _top_speed_table(vehicle)
+    alt = np.clip(np.asarray(alt_amsl_m, float), _TOP_ALT_M[0], _TOP_ALT_M[-1])
+    climb = np.clip(np.asarray(climb_mps, float), _TOP_CLIMB_MPS[0], _TOP_CLIMB_MPS[-1])
+    alt, climb = np.broadcast_arrays(alt, climb)
+    return RegularGridInterpolator((_TOP_ALT_M, _TOP_CLIMB_MPS), table)(np.column_stack([alt.ravel(), climb.ravel()])
+                                                                       ).reshape(alt.shape)
+
+
 def accel_passes(cap2_mps2: NDArray[np.float64], distance_m: NDArray[np.float64], accel_mps2: float,
                  decel_mps2: float, v0_mps2: NDArray[np.float64] | float | None = None) -> NDArray[np.float64]:
     """Squared speeds (..., K) under the squared caps with bounded braking and acceleration along distance.
@@ -299,8 +328,6 @@ class PreviewController(TerrainFollowingController):
     def _plan_config(self, c: dict[str, float]) -> tuple[NDArray[np.float64], ...]:
         from scipy.ndimage import maximum_filter1d
 
-        from terrafollow.vehicle import max_level_speed_mps
-
         p, d = self.preview, self.profile
         ds = d.step_m
         ground = _fill_invalid(d.ground_m, d.valid)
@@ -320,11 +347,15 @@ class PreviewController(TerrainFollowingController):
         with np.errstate(divide="ignore"):
             cap = np.minimum.reduce([
                 np.full(height.size, c["max_v_hor_mps"]),
-                p.speed_fraction * np.asarray(max_level_speed_mps(self.vehicle, height), float),
-                np.where(slope > 0, v_climb / np.abs(slope), np.inf),
-                np.where(slope < 0, v_climb / np.abs(slope), np.inf),
+                np.where(slope != 0, v_climb / np.abs(slope), np.inf),
                 np.where(curvature > 0, np.sqrt(c["accel_z_mps2"] / curvature), np.inf),
             ])
+        # the lean-limited speed depends on the climb the plan flies there (slope x speed): more on a climb, less
+        # on a descent; a fixed point from the level speed (the top speed changes by ~0.5 m/s per m/s of climb)
+        lean = p.speed_fraction * top_speed_mps(self.vehicle, height, 0.0)
+        for _ in range(4):
+            lean = p.speed_fraction * top_speed_mps(self.vehicle, height, slope * np.minimum(cap, lean))
+        cap = np.minimum(cap, lean)
         corner = np.sqrt(_corner_speed2(self.route, self.params))
         # the mission is complete on entering the acceptance radius: brake to a stop there, not before
         corner[-1] = math.sqrt(2.0 * p.decel_hor_mps2 * p.acceptance_radius_m)
