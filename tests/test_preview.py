@@ -68,6 +68,52 @@ def test_plan_keeps_the_climb_within_its_limit_by_slowing_on_a_steep_ramp():
     assert plan.speed_mps[-1] == pytest.approx(np.sqrt(2 * params.decel_hor_mps2 * params.acceptance_radius_m))
 
 
+def test_the_speed_cap_is_the_top_speed_at_the_climb_the_plan_flies():
+    """A climb adds thrust at the same lean, so more horizontal speed; a descent less (on the SITL model at
+    ~150 m: 10.2 m/s level, ~11 m/s climbing at 2 m/s, ~9.3 descending at 2): a 20 % ramp up is planned faster
+    than flat ground, the same ramp down slower, each at the vehicle's steady state for that climb."""
+    from terrafollow.vehicle import vehicle_profile
+    from terrafollow.vehicle.aero import climbing_top_speed_mps, max_level_speed_mps
+
+    sitl = vehicle_profile("arducopter-sitl")
+    params = PreviewParams(target_agl_m=AGL_M)
+    route = Route(np.array([[0.0, 0.0], [2000.0, 0.0]]))
+    for slope in (0.2, -0.2):
+        plan = params.build(route, ramp_ground(slope, 500.0, 1500.0), 1, vehicle=sitl).plan()
+        on = (plan.distance_m > 700) & (plan.distance_m < 1300)
+        v, h = plan.speed_mps[on], plan.height_m[on]
+        level = params.speed_fraction * np.asarray(max_level_speed_mps(sitl, h), float)
+        assert np.all(v > level + 0.5) if slope > 0 else np.all(v < level - 0.5)
+        k = int(np.flatnonzero(on)[v.size // 2])
+        steady = params.speed_fraction * float(climbing_top_speed_mps(sitl, plan.height_m[k], slope * plan.speed_mps[k]))
+        assert plan.speed_mps[k] == pytest.approx(steady, rel=0.01)
+
+
+def test_a_corner_is_flown_on_an_arc_within_the_corner_error_at_the_speed_its_radius_allows():
+    """90 degree turn, corner_error_m 3 m: the arc tangent to both legs passes 3 m inside the waypoint, radius
+    R = e / (1 / cos 45 - 1) = 7.24 m, flown at sqrt(a R) = sqrt(2.5 x 7.24) = 4.3 m/s; the vehicle follows it."""
+    from terrafollow.control.preview import rounded_route
+
+    params = PreviewParams(target_agl_m=AGL_M)
+    route = Route(np.array([[0.0, 0.0], [400.0, 0.0], [400.0, 400.0]]))
+    flown = rounded_route(route, params.corner_error_m, params.approach_accel_mps2)
+    pts = flown.route.waypoints_m
+    radius = params.corner_error_m / (1 / np.cos(np.pi / 4) - 1)
+    assert np.min(np.hypot(*(pts - [400.0, 0.0]).T)) == pytest.approx(params.corner_error_m, rel=0.02)
+    np.testing.assert_allclose(np.hypot(*(pts[1:-1] - [400.0 - radius, radius]).T), radius, rtol=1e-9)
+    assert set(flown.waypoint_of) == {0, 1, 2} and list(flown.waypoint_of) == sorted(flown.waypoint_of)
+    on_arc = np.isfinite(flown.arc_cap_mps)
+    np.testing.assert_allclose(flown.arc_cap_mps[on_arc], np.sqrt(params.approach_accel_mps2 * radius))
+    plan = params.build(route, ramp_ground(0.0, 0.0, 1.0), 1).plan()
+    assert np.min(plan.speed_mps[(plan.distance_m > 100) & (plan.distance_m < 700)]) == pytest.approx(
+        np.sqrt(params.approach_accel_mps2 * radius), rel=0.02)
+    track = fly_loop(params, ramp_ground(0.0, 0.0, 1.0), route, 90.0, 140.0)
+    corner = np.hypot(track[:, 0] - 400.0, track[:, 1])
+    assert 0.5 * params.corner_error_m < np.min(corner) < 2.0 * params.corner_error_m  # cut, neither missed nor overshot
+    off_x, off_y = track[:, 0] - 400.0, track[:, 1]
+    assert np.max(off_x) < 2.0 and np.min(off_y) > -2.0  # no overshoot past either leg
+
+
 def fly_loop(params: PreviewParams, ground, route: Route, duration_s: float, start_alt_m: float):
     """Close the loop with the vehicle model on true state (no simulator): positions (T, 3)."""
     ctrl = params.build(route, ground, 1)
@@ -128,13 +174,10 @@ def _tuning_cases():
             if c.name in PREVIEW_MISSES else c for c in (*held, *train)]
 
 
-# Issue 9's targets the preview controller misses since the vehicle model took SITL's drag law and
-# velocity integrator (issue 8): measured on that model, open in issue 9. Strict: each fails the suite
-# as soon as the route meets its target, so that this list is kept true.
-PREVIEW_MISSES = {
-    "heldout-jacksboro-1": "AGL error std 0.157 m against 0.5 x the paper's 0.263 m",
-    "train-bigtujunga-0": "AGL error std 0.433 m against 0.5 x the paper's 0.821 m",
-}
+# Issue 9's targets the preview controller misses on the vehicle model that reproduces SITL (issue 8), as strict
+# xfails naming their figures: each fails the suite as soon as the route meets its target, so this list is kept
+# true. None since the speed cap follows the climb-dependent top speed and corners are flown on arcs.
+PREVIEW_MISSES: dict[str, str] = {}
 
 
 @pytest.mark.shared_data
@@ -152,10 +195,9 @@ def test_preview_beats_the_paper_controller_on_every_tuning_route(case):
     assert mv.agl_error_std_m <= 0.5 * mp.agl_error_std_m, (mv.agl_error_std_m, mp.agl_error_std_m)
     assert mv.agl_error_abs_p99_m <= 5.0
     assert mv.min_agl_m >= 0.75 * AGL_M
-    # no longer than the paper's; on the 1 km generated routes with a sharp turn, within 0.5 %: the paper's
-    # controller points at the waypoint and cuts the corner, the preview follows the leg (train-calicanto-1:
-    # 106.6 s against 106.4 s)
-    assert mv.flight_time_s <= mp.flight_time_s * (1.0 if case.mission else 1.005), (mv.flight_time_s, mp.flight_time_s)
+    # no longer than the paper's, to the control period the flight time is counted in (on flat train-calicanto-1,
+    # one 82 degree turn, both take 106.4 s)
+    assert mv.flight_time_s <= mp.flight_time_s + PreviewParams().period_s + 1e-9, (mv.flight_time_s, mp.flight_time_s)
 
 
 @pytest.mark.shared_data

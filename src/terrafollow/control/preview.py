@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -96,7 +96,9 @@ class PreviewParams:
     ff_lead_s (N,) : the feed-forward takes the plan's slope this far ahead (vehicle response lag), s.
     sensing_lag_s (N,) : delay of the sensed altitude: the error compares it with the plan this far back, s
         (None: the vehicle's sensing delay plus its altitude-filter lag).
-    speed_lead_s : the speed command is the plan this far ahead, s.
+    speed_lead_s : the speed command is the plan this far ahead, s (None: the autopilot's horizontal lag,
+        :func:`horizontal_lag_s`: it brakes for a corner or a steep stretch on time instead of late).
+    turn_lead_s : on a corner's arc the command points where the path will point this far ahead, s (None: the same lag).
     acceptance_radius_m, steering, cross_track_gain_per_s, approach_accel_mps2, corner_error_m :
         waypoint sequencing and steering, as :class:`~terrafollow.control.ControllerParams` (the approach
         and corner budget is WPNAV_ACCEL, the braking the speed plan uses).
@@ -121,7 +123,8 @@ class PreviewParams:
     kp: ArrayLike = 1.0
     ff_lead_s: ArrayLike = 0.2
     sensing_lag_s: ArrayLike | None = None
-    speed_lead_s: float = 0.3
+    speed_lead_s: float | None = None
+    turn_lead_s: float | None = None
     acceptance_radius_m: float = 2.0
     steering: Steering = "leg"
     cross_track_gain_per_s: float = 0.2
@@ -156,8 +159,9 @@ class PreviewParams:
             raise ConfigurationError(f"preview controller dem_cell_m must be >= 0, got {self.dem_cell_m!r}")
         if self.steering not in ("waypoint", "leg"):
             raise ConfigurationError(f"controller steering must be 'waypoint' or 'leg', got {self.steering!r}")
-        if self.speed_lead_s < 0 or self.cross_track_gain_per_s < 0 or self.approach_accel_mps2 < 0:
-            raise ConfigurationError("preview controller speed_lead_s, cross_track_gain_per_s and "
+        if any(v is not None and not (math.isfinite(v) and v >= 0) for v in (self.speed_lead_s, self.turn_lead_s)) \
+                or self.cross_track_gain_per_s < 0 or self.approach_accel_mps2 < 0:
+            raise ConfigurationError("preview controller speed_lead_s, turn_lead_s, cross_track_gain_per_s and "
                                      "approach_accel_mps2 must be >= 0")
 
     def build(self, route: Route, ground: GroundFunction, n: int = 1, *, vehicle: Any = None,
@@ -248,6 +252,13 @@ def top_speed_mps(vehicle: Any, alt_amsl_m: ArrayLike, climb_mps: ArrayLike) -> 
                                                                        ).reshape(alt.shape)
 
 
+def horizontal_lag_s(vehicle: Any) -> float:
+    """How far (s) ArduCopter's horizontal velocity trails a changing command: WPNAV_ACCEL / PSC_JERK_XY to build
+    the acceleration at the jerk limit, and as much again for the square-root controller whose gain is
+    PSC_JERK_XY / WPNAV_ACCEL (1 s on the default parameters)."""
+    return 2.0 * float(vehicle.wpnav_accel_mps2) / float(vehicle.psc_jerk_xy_mps3)
+
+
 def accel_passes(cap2_mps2: NDArray[np.float64], distance_m: NDArray[np.float64], accel_mps2: float,
                  decel_mps2: float, v0_mps2: NDArray[np.float64] | float | None = None) -> NDArray[np.float64]:
     """Squared speeds (..., K) under the squared caps with bounded braking and acceleration along distance.
@@ -264,6 +275,75 @@ def accel_passes(cap2_mps2: NDArray[np.float64], distance_m: NDArray[np.float64]
             distance_m - distance_m[..., :1], 0.0)
         fwd = np.minimum(fwd, start)
     return np.maximum(fwd, 0.0)
+
+
+@dataclass(frozen=True)
+class RoundedRoute:
+    """The path the preview controller flies: the mission's legs with each inner corner replaced by an arc.
+
+    ``route`` the polyline through the arcs' points (chords of at most ``ARC_STEP_M``); ``waypoint_of`` (V,)
+    the mission waypoint each of its vertices stands for (the arc's first half the corner's, its second half the
+    next); ``leg_of`` (V-1,) the mission leg of each of its legs; ``arc_cap_mps`` (V-1,) the speed on each leg
+    (``sqrt(a R)`` on an arc of radius R, inf on straight legs).
+    """
+
+    route: Route
+    waypoint_of: NDArray[np.int64]
+    leg_of: NDArray[np.int64]
+    arc_cap_mps: NDArray[np.float64]
+
+
+ARC_STEP_M = 2.0
+"""Longest chord of the polyline that stands for a corner's arc, m."""
+
+
+def rounded_route(route: Route, corner_error_m: float, accel_mps2: float) -> RoundedRoute:
+    """Replace each inner corner of ``route`` by the circular arc tangent to both legs that passes
+    ``corner_error_m`` inside the waypoint (the tangent points at most half a leg from it).
+
+    A multicopter cannot turn on the spot: a corner flown along the legs costs a near stop, and the vehicle
+    overshoots it onto ground the plan did not read. On an arc of radius ``R = e / (1 / cos(theta / 2) - 1)``
+    (theta the turn angle) it keeps ``sqrt(accel R)``, and the plan reads the ground it flies over.
+    """
+    wp = route.waypoints_m
+    if wp.shape[0] < 3 or corner_error_m <= 0:
+        legs = max(wp.shape[0] - 1, 0)
+        return RoundedRoute(route, np.arange(wp.shape[0]), np.arange(legs), np.full(legs, np.inf))
+    points, owner, caps = [wp[0]], [0], []
+    for i in range(1, wp.shape[0] - 1):
+        u_in, u_out = route.leg_unit[i - 1], route.leg_unit[i]
+        cos_turn = float(np.clip(u_in @ u_out, -1.0, 1.0))
+        turn = math.acos(cos_turn)
+        half = 0.5 * turn
+        if turn < 1e-3 or turn > math.pi - 1e-3 or route.leg_length_m[i - 1] == 0 or route.leg_length_m[i] == 0:
+            points.append(wp[i]); owner.append(i); caps.append(np.inf)
+            continue
+        radius = corner_error_m / (1.0 / math.cos(half) - 1.0)
+        tangent = min(radius * math.tan(half), 0.5 * route.leg_length_m[i - 1], 0.5 * route.leg_length_m[i])
+        radius = tangent / math.tan(half)
+        side = 1.0 if u_in[0] * u_out[1] - u_in[1] * u_out[0] > 0 else -1.0   # left turn: centre on the left
+        normal = side * np.array([-u_in[1], u_in[0]])
+        start = wp[i] - tangent * u_in
+        centre = start + radius * normal
+        count = max(2, int(math.ceil(radius * turn / ARC_STEP_M)))
+        a0 = math.atan2(*(start - centre)[::-1])
+        for k in range(count + 1):
+            ang = a0 + side * turn * k / count
+            points.append(centre + radius * np.array([math.cos(ang), math.sin(ang)]))
+            owner.append(i if 2 * k <= count else i + 1)
+        # the leg into the arc is straight; the arc's chords take its speed
+        caps.append(np.inf)
+        caps.extend([math.sqrt(accel_mps2 * radius)] * count)
+    points.append(wp[-1]); owner.append(wp.shape[0] - 1); caps.append(np.inf)
+    flown = Route(np.array(points))
+    waypoint_of = np.array(owner, np.int64)
+    leg_of = waypoint_of[1:] - 1
+    keep = flown.leg_length_m > 1e-9   # a tangent point at half a leg meets the next arc's: drop the empty leg
+    if not keep.all():
+        idx = np.concatenate(([0], 1 + np.flatnonzero(keep)))
+        flown, waypoint_of = Route(flown.waypoints_m[idx]), waypoint_of[idx]
+        leg_of, caps = leg_of[keep], list(np.asarray(caps)[keep])
+    return RoundedRoute(flown, waypoint_of, leg_of, np.asarray(caps, float))
 
 
 class PreviewController(TerrainFollowingController):
@@ -289,7 +369,9 @@ class PreviewController(TerrainFollowingController):
                  vehicle: Any = None, cell_m: float | None = None) -> None:
         from terrafollow.vehicle import VehicleParams
 
-        super().__init__(params.sequencing(), route, ground, n)
+        self.rounded = rounded_route(route, params.corner_error_m, params.approach_accel_mps2)
+        super().__init__(params.sequencing(), self.rounded.route, ground, n)
+        self.mission_route = route
         self.preview = params
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         for name in _PER_VEHICLE:
@@ -299,7 +381,16 @@ class PreviewController(TerrainFollowingController):
         cell = params.dem_cell_m if params.dem_cell_m is not None else (cell_m or DEFAULT_CELL_M)
         # off the route by more than 3 sigma of the position noise the plan follows the ground under the vehicle
         self._off_route_m = 3.0 * float(self.vehicle.gnss_noise_m)
-        self.profile = RouteProfile.sample(route, ground, params.step_m, cell, params.lateral_margin_m)
+        flown = RouteProfile.sample(self.rounded.route, ground, params.step_m, cell, params.lateral_margin_m)
+        self._arc_cap = self.rounded.arc_cap_mps[flown.leg] if flown.leg.size else np.zeros(0)
+        unit = self.rounded.route.leg_unit
+        self._heading = (np.unwrap(np.arctan2(unit[flown.leg, 1], unit[flown.leg, 0]))[None, :] if unit.size
+                         else np.zeros((1, flown.distance_m.size)))   # (1, K) the flown path's direction, rad
+        # the profile reports the mission's legs (check names them); the controller steps along the flown ones
+        self.profile = replace(flown, leg=self.rounded.leg_of[flown.leg] if self.rounded.leg_of.size else flown.leg)
+        lead = horizontal_lag_s(self.vehicle)
+        self._speed_lead = lead if params.speed_lead_s is None else float(params.speed_lead_s)
+        self._turn_lead = lead if params.turn_lead_s is None else float(params.turn_lead_s)
         lag = params.sensing_lag_s
         if lag is None:
             lag = self.vehicle.sensing_delay_s + self.vehicle.sensing_lag_s
@@ -318,7 +409,7 @@ class PreviewController(TerrainFollowingController):
         self._ground = _fill_invalid(self.profile.ground_m, self.profile.valid)[None, :].repeat(len(plans), axis=0)
         d = self.profile
         v_top = float(np.max(self._cap)) if self._cap.size else 0.0
-        reach = v_top * v_top / (2.0 * params.decel_hor_mps2) + v_top * (params.speed_lead_s + 2 * params.period_s)
+        reach = v_top * v_top / (2.0 * params.decel_hor_mps2) + v_top * (self._speed_lead + 2 * params.period_s)
         self.horizon_m = reach + 2.0 * d.step_m
         self._h = int(math.ceil(self.horizon_m / d.step_m)) + 2
         self._offsets = np.arange(self._h)
@@ -349,6 +440,7 @@ class PreviewController(TerrainFollowingController):
                 np.full(height.size, c["max_v_hor_mps"]),
                 np.where(slope != 0, v_climb / np.abs(slope), np.inf),
                 np.where(curvature > 0, np.sqrt(c["accel_z_mps2"] / curvature), np.inf),
+                self._arc_cap,
             ])
         # the lean-limited speed depends on the climb the plan flies there (slope x speed): more on a climb, less
         # on a descent; a fixed point from the level speed (the top speed changes by ~0.5 m/s per m/s of climb)
@@ -434,7 +526,7 @@ class PreviewController(TerrainFollowingController):
         idx = np.minimum((s_speed // d.step_m).astype(np.int64)[:, None] + self._offsets, k_last)     # (N, H)
         dist = d.distance_m[idx]
         v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, dist, p.accel_hor_mps2, p.decel_hor_mps2)
-        q = (s_speed + v_est * p.speed_lead_s - dist[:, 0]) / d.step_m   # the plan where the vehicle is soon
+        q = (s_speed + v_est * self._speed_lead - dist[:, 0]) / d.step_m   # the plan where the vehicle is soon
         j = np.minimum(np.maximum(q.astype(np.int64), 0), self._h - 2)
         w = np.minimum(np.maximum(q - j, 0.0), 1.0)
         rows = np.arange(self.n)
@@ -443,6 +535,12 @@ class PreviewController(TerrainFollowingController):
         # horizontal: the paper's steering direction at the planned speed
         cross, ue, un = self._cross_track(east, north)
         v_e, v_n = self._horizontal(de, dn, dist_wp, cross, ue, un)
+        if self._turn_lead > 0:  # on an arc, steer where the path will point when the autopilot has turned
+            cfg, self._cfg = self._cfg, np.zeros(self.n, np.int64)
+            turn = self._at(self._heading, s + v_est * self._turn_lead) - self._at(self._heading, s)
+            self._cfg = cfg
+            cos_t, sin_t = np.cos(turn), np.sin(turn)
+            v_e, v_n = v_e * cos_t - v_n * sin_t, v_e * sin_t + v_n * cos_t
         norm = np.hypot(v_e, v_n)
         speed = np.minimum(v_plan, norm)
         ahead_valid = d.valid[idx].all(axis=1)
@@ -476,6 +574,6 @@ class PreviewController(TerrainFollowingController):
         return Command(
             v_east_mps=v_e, v_north_mps=v_n, v_up_mps=v_up,
             error_m=reference - alt, reference_m=reference, lookahead_east_m=d.east_m[kl], lookahead_north_m=d.north_m[kl],
-            waypoint_index=t.copy(), horizontal_stop=(speed < 0.05) & move, complete=self._complete.copy(),
+            waypoint_index=self.rounded.waypoint_of[t], horizontal_stop=(speed < 0.05) & move, complete=self._complete.copy(),
             terrain_valid=valid_here, cross_track_m=cross,
         )
