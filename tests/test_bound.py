@@ -49,6 +49,20 @@ def test_a_ramp_steeper_than_the_climb_limit_allows_is_climbed_at_v_up_over_slop
     assert fastest.rms_m > 10.0  # at the lean-limited speed the ramp outruns the climb limit
 
 
+def test_a_climb_raises_the_lean_limited_speed_and_a_descent_lowers_it():
+    """A 10 % ramp, well within the climb limit at any speed: followed without error, it is climbed faster than
+    level flight allows (the climb adds thrust at the same lean: v = lean + k 0.1 v, k the top speed's gain
+    per m/s of climb) and descended slower, so no controller that uses the extra speed beats the bound's time."""
+    for sigma in (0.1, -0.1):
+        problem = BoundProblem.from_route(ROUTE, ground_of(sigma), AGL_M, step_m=10.0)
+        exact = solve_bound(problem, max_error_m=0.25)
+        on = (exact.distance_m >= 600) & (exact.distance_m <= 1000)
+        lean, k = problem.lean_mps[on], problem.lean_per_climb[on]
+        np.testing.assert_allclose(exact.speed_mps[on], lean / (1.0 - k * sigma), rtol=0.02)
+        assert np.all(exact.speed_mps[on] > lean + 0.3) if sigma > 0 else np.all(exact.speed_mps[on] < lean - 0.3)
+        assert problem.min_time_s() <= exact.flight_time_s * 1.001  # the shortest flight follows the climbs too
+
+
 def test_pareto_front_trades_error_for_time():
     problem = BoundProblem.from_route(ROUTE, ground_of(0.8), AGL_M, step_m=10.0)
     front = pareto_front(problem, 4)

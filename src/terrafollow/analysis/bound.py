@@ -37,6 +37,7 @@ from terrafollow.control.route_profile import RouteProfile
 from terrafollow.control.terrain_following import ControllerParams, GroundFunction, Route, _corner_speed2
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.vehicle import VehicleParams, max_level_speed_mps
+from terrafollow.vehicle.aero import climbing_top_speed_mps
 from terrafollow.vehicle.shaping import MAX_DECEL_Z_MPS2, OVERSPEED_GAIN_Z
 
 
@@ -95,6 +96,9 @@ class BoundProblem:
     limits: BoundLimits
     fine_distance_m: NDArray[np.float64] | None = None
     fine_ground_m: NDArray[np.float64] | None = None
+    command_cap_mps: NDArray[np.float64] | None = None
+    lean_mps: NDArray[np.float64] | None = None
+    lean_per_climb: NDArray[np.float64] | None = None
 
     @classmethod
     def from_route(cls, route: Route, ground: GroundFunction, target_agl_m: float, *,
@@ -108,14 +112,27 @@ class BoundProblem:
         if not prof.valid.all():
             raise ConfigurationError(f"the route lacks valid terrain {prof.first_invalid_m:.0f} m along it: "
                                      "the bound needs the ground everywhere")
-        cap = np.minimum(limits.max_v_hor_mps,
-                         np.asarray(max_level_speed_mps(vehicle, prof.ground_m + target_agl_m), float))
+        wanted = prof.ground_m + target_agl_m
+        lean = np.asarray(max_level_speed_mps(vehicle, wanted), float)
+        # a climb adds thrust at the same lean, so speed: the tangent at level flight of the (concave) top speed
+        # against the climb rate lies above it, so the bound never allows less than the vehicle has
+        slope = (np.asarray(climbing_top_speed_mps(vehicle, wanted, 0.5), float)
+                 - np.asarray(climbing_top_speed_mps(vehicle, wanted, -0.5), float))
+        command = np.full(lean.size, limits.max_v_hor_mps)
         corner = np.sqrt(_corner_speed2(route, corners or ControllerParams()))
         corner[-1] = np.inf  # the flight ends on reaching the last waypoint, at any speed
-        at_wp = np.clip(np.searchsorted(prof.distance_m, prof.waypoint_distance_m), 0, cap.size - 1)
-        np.minimum.at(cap, at_wp, corner)
+        at_wp = np.clip(np.searchsorted(prof.distance_m, prof.waypoint_distance_m), 0, command.size - 1)
+        np.minimum.at(command, at_wp, corner)
+        # the shortest flight (min_time_s) follows the wanted height's climb (slope x speed, within the climb
+        # limits) at the lean limit that climb gives: the fixed point of v = lean + k clip(slope v)
+        grade = np.gradient(wanted, prof.distance_m) if wanted.size > 1 else np.zeros(1)
+        cap = np.minimum(command, lean)
+        for _ in range(20):
+            climb = np.clip(grade * cap, -limits.v_down_mps, limits.v_up_mps)
+            cap = np.minimum(command, lean + slope * climb)
         fine = RouteProfile.sample(route, ground, FINE_STEP_M, cell_m=0.0, lateral_m=0.0)
-        return cls(prof.distance_m, prof.ground_m, cap, float(target_agl_m), limits, fine.distance_m, fine.ground_m)
+        return cls(prof.distance_m, prof.ground_m, cap, float(target_agl_m), limits, fine.distance_m, fine.ground_m,
+                   command, lean, slope)
 
     def min_time_s(self) -> float:
         """Shortest flight the speed caps and horizontal acceleration allow, ignoring height (s)."""
@@ -223,7 +240,11 @@ def solve_bound(problem: BoundProblem, time_budget_s: float | None = None, *, ma
         opti.subject_to(ends >= -ca.fmin(lim.accel_z_mps2 * gain, MAX_DECEL_Z_MPS2))
     dv2 = v[1:] ** 2 - v[:-1] ** 2
     opti.subject_to(opti.bounded(-2.0 * lim.accel_hor_mps2 * ds, dv2, 2.0 * lim.accel_hor_mps2 * ds))
-    opti.subject_to(opti.bounded(0.0, v, problem.speed_cap_mps))
+    if problem.lean_mps is None:
+        opti.subject_to(opti.bounded(0.0, v, problem.speed_cap_mps))
+    else:  # the command and corner caps, and the lean limit as the climb rate raises or lowers it
+        opti.subject_to(opti.bounded(0.0, v, problem.command_cap_mps))
+        opti.subject_to(v - problem.lean_per_climb * w <= problem.lean_mps)
     opti.subject_to(v[1:] >= 0.05)
     opti.subject_to(v[0] == 0.0)
     opti.subject_to(w[0] == 0.0)

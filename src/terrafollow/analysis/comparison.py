@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.analysis.bound import BoundProblem, BoundSolution, solve_bound, trajectory_error_m
+from terrafollow.analysis.bound import BoundError, BoundProblem, BoundSolution, solve_bound, trajectory_error_m
 from terrafollow.analysis.metrics import along_track_m, flight_metrics
 from terrafollow.control import ControllerSpec, Route
 from terrafollow.sim.simulator import simulate
@@ -116,8 +116,10 @@ def compare_controllers(terrain: Terrain, mission: Mission, controllers: Mapping
     frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
     problem = BoundProblem.from_route(Route.from_mission(mission, frame), terrain.local_ground(frame), agl,
                                       vehicle=vehicle, step_m=bound_step_m)
-    budget = max(ref.figures["flight_time_s"], problem.min_time_s() * 1.0001)
-    solution = solve_bound(problem, budget)
+    try:  # a climb raises the lean-limited speed: the bound may fly faster than level flight at the caps
+        solution = solve_bound(problem, ref.figures["flight_time_s"])
+    except BoundError:  # faster than any flight can be: the shortest level flight at the caps
+        solution = solve_bound(problem, max(ref.figures["flight_time_s"], problem.min_time_s() * 1.0001))
     flights.append(bound_flight(solution, problem, spec.period_s))
     return Comparison(name or mission.path, agl, tuple(flights), at)
 
