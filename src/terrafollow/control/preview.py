@@ -5,6 +5,9 @@ stops horizontally while its vertical command saturates. The route is known, so 
 reads the whole ground profile along it once (:class:`~terrafollow.control.route_profile.RouteProfile`)
 and, every control period:
 
+0. **Flown path** (once, :func:`rounded_route`): each inner corner becomes the arc tangent to both legs
+   that passes ``corner_error_m`` inside the waypoint; the plan reads the ground along the path the
+   vehicle can fly, and it keeps ``sqrt(a R)`` on the arc instead of nearly stopping at the waypoint.
 1. **Height plan** (fixed by the route, computed once): the wanted height ``r = ground + AGL``
    smoothed over ``smoothing_m`` (a moving average: a kink of slope change ``D`` becomes a bend of
    curvature ``D / smoothing_m``), lifted where needed above a smooth floor that never goes below the
@@ -12,24 +15,27 @@ and, every control period:
    between DEM cells can be, see :mod:`~terrafollow.control.route_profile`).
 2. **Speed caps** (once): at every sample the horizontal speed at which the plan's climb or descent
    stays within ``climb_fraction * max_v_ver_mps`` (``v <= v_up / slope``), its vertical acceleration
-   within ``accel_z_mps2`` (``h'' v^2 <= a_z``), the lean-limited speed of the vehicle at the planned
-   altitude, the corner and final-waypoint speeds, and zero a stand-off before the first sample
-   without valid terrain.
+   within ``accel_z_mps2`` (``h'' v^2 <= a_z``), the arc speeds, the lean-limited speed of the vehicle at
+   the planned altitude and the climb the plan flies there (:func:`top_speed_mps`: a climb adds thrust at
+   the same lean, a descent takes it), the final-waypoint speed, and zero a stand-off before the first
+   sample without valid terrain.
 3. **Speed profile** (every period, over a horizon sized from the stopping distance from the
    highest cap): a backward pass (braking ``decel_hor_mps2``) and a forward pass (acceleration
    ``accel_hor_mps2``), the classic velocity planner, both as cumulative minima
    (``v_k^2 = min_j (cap_j^2 + 2 a |s_j - s_k|)``), so a period is array slicing and two
    ``minimum.accumulate``. The command is the planned speed where the vehicle will be
-   ``speed_lead_s`` ahead (off the leg, counted from its real distance to the target waypoint): the
-   vehicle slows smoothly before a steep stretch and accelerates back after it.
+   ``speed_lead_s`` ahead (the autopilot's horizontal lag, :func:`horizontal_lag_s`; off the leg,
+   counted from its real distance to the target waypoint): the vehicle slows smoothly before a steep
+   stretch and accelerates back after it.
 4. **Tracking**: climb rate = feed-forward (the plan's slope ``ff_lead_s`` ahead times the current
    ground speed) + ``kp`` x (planned height where the sensed altitude belongs, ``sensing_lag_s``
    back, minus the sensed altitude), clamped to ``max_v_ver_mps``. Off the route by more than three
    times the vehicle's position noise (after a corner) the plan is shifted by the ground under the
    vehicle minus the route's (one DEM query in such periods; the paper's controller makes one every period).
 
-Waypoint sequencing and steering (leg following, corner speeds) are the paper controller's, which
-this class extends. Safe degradation: no terrain ahead -> the speed caps stop the vehicle before it
+Waypoint sequencing and steering (leg following, final-waypoint speed) are the paper controller's, which
+this class extends, along the flown path; on an arc the command points where the path will point
+``turn_lead_s`` ahead. Safe degradation: no terrain ahead -> the speed caps stop the vehicle before it
 and the vertical command never descends while missing terrain lies within the horizon.
 
 Batched over N vehicles like the paper's controller; the parameters marked (N,) may be per-vehicle
