@@ -128,6 +128,16 @@ def fly_loop(params: PreviewParams, ground, route: Route, duration_s: float, sta
     return np.array(track)
 
 
+def test_a_u_turn_is_flown_to_its_waypoint_and_back():
+    """No arc fits a U-turn: the corner stays sharp, and the turn lead must not point the command back before
+    the vehicle reaches it (it would stall short of the waypoint)."""
+    params = PreviewParams(target_agl_m=AGL_M)
+    route = Route(np.array([[0.0, 0.0], [300.0, 0.0], [0.0, 0.0]]))
+    track = fly_loop(params, ramp_ground(0.0, 0.0, 1.0), route, 90.0, 140.0)
+    assert np.max(track[:, 0]) > 300.0 - params.acceptance_radius_m
+    assert np.hypot(*track[-1, :2]) < 2 * params.acceptance_radius_m
+
+
 def test_missing_terrain_ahead_stops_the_vehicle_before_it_without_descending():
     """The DEM ends 700 m east while the ground falls 30 m just before: the plan brakes to a stop short
     of the void, and the vehicle never goes below the floor of the last valid ground."""

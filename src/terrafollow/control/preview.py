@@ -352,6 +352,18 @@ def rounded_route(route: Route, corner_error_m: float, accel_mps2: float) -> Rou
     return RoundedRoute(flown, waypoint_of, leg_of, np.asarray(caps, float))
 
 
+def _arc_heading(flown: RoundedRoute) -> NDArray[np.float64]:
+    """Each flown leg's direction (rad, continuous) counting only the turns of the arcs: a corner left sharp (a
+    U-turn) is not led, or the command would point back before the vehicle reached it."""
+    unit = flown.route.leg_unit
+    if unit.shape[0] == 0:
+        return np.zeros(0)
+    angle = np.unwrap(np.arctan2(unit[:, 1], unit[:, 0]))
+    turn = np.diff(angle)
+    on_arc = np.isfinite(flown.arc_cap_mps)
+    return angle[0] + np.concatenate(([0.0], np.cumsum(np.where(on_arc[1:] | on_arc[:-1], turn, 0.0))))
+
+
 class PreviewController(TerrainFollowingController):
     """The preview controller for N vehicles sharing one route; see the module docstring.
 
@@ -389,9 +401,7 @@ class PreviewController(TerrainFollowingController):
         self._off_route_m = 3.0 * float(self.vehicle.gnss_noise_m)
         flown = RouteProfile.sample(self.rounded.route, ground, params.step_m, cell, params.lateral_margin_m)
         self._arc_cap = self.rounded.arc_cap_mps[flown.leg] if flown.leg.size else np.zeros(0)
-        unit = self.rounded.route.leg_unit
-        self._heading = (np.unwrap(np.arctan2(unit[flown.leg, 1], unit[flown.leg, 0]))[None, :] if unit.size
-                         else np.zeros((1, flown.distance_m.size)))   # (1, K) the flown path's direction, rad
+        self._heading = _arc_heading(self.rounded)[flown.leg][None, :] if flown.leg.size else np.zeros((1, 0))
         # the profile reports the mission's legs (check names them); the controller steps along the flown ones
         self.profile = replace(flown, leg=self.rounded.leg_of[flown.leg] if self.rounded.leg_of.size else flown.leg)
         lead = horizontal_lag_s(self.vehicle)
