@@ -90,6 +90,31 @@ def test_closed_loop_slope_flight_at_its_recorded_latencies():
 
 
 @pytest.mark.shared_data
+@pytest.mark.slow
+@pytest.mark.parametrize("restart_m", [280.0, 300.0, 320.0])
+def test_closed_loop_slope_flight_restarted_past_its_first_stop(restart_m):
+    """The slope flight's excess stop time is its first stop (at 253 m, where the slope begins): 0.6 s
+    in SITL and 0.6 or 1.2 s in the model depending on the phase of the vertical loop's ~1.8 s
+    oscillation when the slope starts. Restarted from the recorded state once that stop is over, the
+    model climbs the 340-440 m stretch without a single stop, as SITL did, and the rest of the fidelity
+    bounds hold (the stop at the summit, 3.2 s recorded, comes out 0.2-0.8 s longer)."""
+    dems, mission, ctrl = CASES["calicanto_slope_paper_L8"]
+    folder, rec = record("calicanto_slope_paper_L8")
+    flown = read_flight_log(folder / "fly.csv")
+    params = ControllerParams(target_agl_m=40.0, max_v_hor_mps=9.0, steering="leg", **ctrl)
+    with Terrain.open([shared_file(*d) for d in dems]) as terrain:
+        r = closed_loop(terrain, load_mission(shared_file(*mission)), params, SITL, flown, rec, restart_m=restart_m)
+    real, sim = r.recorded_metrics, r.simulated_metrics
+    for log in (flown, r.simulated):  # recorded: no stop there either
+        track = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(log.east_m), np.diff(log.north_m)))])
+        assert not log.horizontal_stop[(track > 300.0) & (track < 500.0)].any()
+    assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
+    assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)
+    assert abs(sim.min_agl_m - real.min_agl_m) <= 2.0
+    assert sim.flight_time_s == pytest.approx(real.flight_time_s, rel=0.1)
+
+
+@pytest.mark.shared_data
 def test_recorded_latency_is_the_telemetry_phase():
     """Command latency = age of the newest 10 Hz GLOBAL_POSITION_INT + link: between 2 and 130 ms."""
     _, rec = record("calicanto_paper_L8")
@@ -189,6 +214,12 @@ def test_replay_cli_open_and_closed_loop(tmp_path, capsys):
     assert "open loop, worst 20 s window" in out and "time in horizontal stop" in out
     assert (tmp_path / "replay_drift.png").stat().st_size > 10_000
     assert (tmp_path / "replay_simulated.csv").exists()
+    flags = ["--dem", str(shared_file("dem", "N39W001.hgt")), "--mission", str(folder / "calicanto_slope.kml"),
+             "--agl", "40", "--look-ahead", "8", "--steering", "leg", "--speed", "9"]
+    assert main(["replay", str(folder / "fly.csv"), "--restart-at", "300"]) == 2
+    assert "--restart-at needs --closed-loop" in capsys.readouterr().err
+    assert main(["replay", str(folder / "fly.csv"), "--closed-loop", "--restart-at", "3000", *flags]) == 2
+    assert "restart at 3000 m: the recorded mission leg is 941 m long" in capsys.readouterr().err
 
 
 def test_replay_refuses_bad_logs_naming_them(tmp_path, capsys):

@@ -27,6 +27,9 @@ def register(sub) -> None:
     p.add_argument("--closed-loop", action="store_true",
                    help="also re-fly the mission in simulation, with the settings `fly` wrote beside LOG (LOG.json), "
                         "or with --dem, --mission and the controller options given")
+    p.add_argument("--restart-at", type=float, metavar="M", dest="restart_m",
+                   help="--closed-loop: the recorded flight up to M m along its track, the model from its state "
+                        "there (how often a threshold system takes the recorded course: try several M)")
     p.add_argument("--out", type=Path, metavar="DIR", help="write the drift figure (and closed-loop logs) here")
     add_dem_arguments(p)
     add_mission_arguments(p)
@@ -55,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
     from terrafollow.cli._options import vehicle_params
     from terrafollow.replay import closed_loop, open_loop_drift, read_flight_log, read_record
 
+    if args.restart_m is not None and not args.closed_loop:
+        raise ConfigurationError("--restart-at needs --closed-loop")
     csv_log, tlog, dataflash = record_sources(args.log, args.tlog, args.dataflash)
     record = read_record(tlog, dataflash)
     vehicle = vehicle_params(args)
@@ -78,8 +83,9 @@ def run(args: argparse.Namespace) -> int:
             _flight_settings(args, csv_log)
         terrain, setup = open_flight(args)
         with terrain:
-            result = closed_loop(terrain, setup.mission, setup.params, setup.vehicle, read_flight_log(csv_log), record)
-        print("closed loop (mission leg):")
+            result = closed_loop(terrain, setup.mission, setup.params, setup.vehicle, read_flight_log(csv_log), record,
+                                 restart_m=args.restart_m)
+        print("closed loop (mission leg" + ("" if args.restart_m is None else f", model from {args.restart_m:g} m") + "):")
         print(result.table())
         if args.out is not None:
             result.simulated.write_csv(args.out / "replay_simulated.csv")

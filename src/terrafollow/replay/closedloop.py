@@ -8,7 +8,7 @@ latency the flight's logs measured (see :meth:`FlightRecord.latency_at`).
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -74,15 +74,52 @@ class ClosedLoop:
 
 
 def closed_loop(terrain, mission, params: ControllerParams, vehicle: VehicleParams, flown: FlightLog,
-                record: FlightRecord | None = None) -> ClosedLoop:
-    """Simulate ``mission`` from the state ``flown`` starts its mission leg in, with the record's latency."""
+                record: FlightRecord | None = None, restart_m: float | None = None) -> ClosedLoop:
+    """Simulate ``mission`` from the state ``flown`` starts its mission leg in, with the record's latency.
+
+    ``restart_m``: fly the recorded flight up to the first row ``restart_m`` m along its track, then
+    the model from that row's position, AGL and velocity over the rest of the route (from the recorded
+    position to the waypoint it was heading for, then the later ones); ``simulated`` is the recorded
+    rows before it followed by the model's. A threshold system such as the paper's stop rule can
+    take either of two courses from states a few centimetres apart; restarting at several points
+    tells how often the model takes the recorded one (docs/vehicle-model.md).
+    """
     latency = record.latency_at(vehicle.command_latency_s) if record is not None else (lambda t: vehicle.command_latency_s)
     target = float(np.max(np.asarray(params.target_agl_m, float)))
-    result = simulate_batch(terrain, mission, params, vehicle, latency_s=latency, start_agl_m=float(flown.agl_m[0]),
-                            start_velocity_mps=(float(flown.v_east_mps[0]), float(flown.v_north_mps[0]),
-                                                float(flown.v_up_mps[0])))
-    sim = result.log(0)
-    lat = np.array([latency(t) for t in sim.t_s])
+    k = 0 if restart_m is None else _row_at_distance(flown, restart_m)
+    if k:
+        wp = max(1, int(flown.waypoint_index[k]))
+        start = replace(mission.waypoints[wp - 1], lat_deg=float(flown.lat_deg[k]), lon_deg=float(flown.lon_deg[k]),
+                        source=f"recorded row {k}")
+        mission = replace(mission, waypoints=(start, *mission.waypoints[wp:]))
+    t0 = float(flown.t_s[k] - flown.t_s[0])
+    result = simulate_batch(terrain, mission, params, vehicle, latency_s=lambda t: latency(t + t0),
+                            start_agl_m=float(flown.agl_m[k]),
+                            start_velocity_mps=(float(flown.v_east_mps[k]), float(flown.v_north_mps[k]),
+                                                float(flown.v_up_mps[k])))
+    sim = _splice(flown, k, result.log(0))
+    lat = np.array([latency(t - float(flown.t_s[0])) for t in sim.t_s[k:]])
     return ClosedLoop(recorded=flown, simulated=sim, recorded_metrics=flight_metrics(flown, target),
                       simulated_metrics=flight_metrics(sim, target), recorded_speed_mps=mean_ground_speed_mps(flown),
                       simulated_speed_mps=mean_ground_speed_mps(sim), latency_mean_s=float(lat.mean()))
+
+
+def _row_at_distance(flown: FlightLog, distance_m: float) -> int:
+    """First row at least ``distance_m`` m along the recorded track (horizontal), or a RecordError."""
+    track = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(flown.east_m), np.diff(flown.north_m)))])
+    k = int(np.searchsorted(track, distance_m))
+    if not 0 <= distance_m or k >= len(flown) - 1:
+        raise RecordError(f"restart at {distance_m:g} m: the recorded mission leg is {track[-1]:.0f} m long")
+    return k
+
+
+def _splice(flown: FlightLog, k: int, sim: FlightLog) -> FlightLog:
+    """Recorded rows before ``k`` then ``sim`` (started from row ``k``), in the recorded log's time, local
+    frame (shifted to row ``k``'s position) and energy count."""
+    if k == 0:
+        return sim
+    shift = {"t_s": flown.t_s[k] - sim.t_s[0], "east_m": flown.east_m[k] - sim.east_m[0],
+             "north_m": flown.north_m[k] - sim.north_m[0], "energy_j": flown.energy_j[k] - sim.energy_j[0],
+             "waypoint_index": flown.waypoint_index[k] - sim.waypoint_index[0]}
+    return FlightLog(**{f.name: np.concatenate([getattr(flown, f.name)[:k], getattr(sim, f.name) + shift.get(f.name, 0.0)])
+                        for f in fields(FlightLog)})
