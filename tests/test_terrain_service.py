@@ -205,6 +205,9 @@ def test_terrain_report_progress_and_check_are_logged(mulhacen_dem):
     ours = svc.grid_height_m(*MULHACEN, 100)
     svc.handle(mavlink.MAVLink_terrain_report_message(chk.lat, chk.lon, 100, ours + 3.0, 0.0, 0, 56))
     assert "difference +3.0 m" in lines[-1]
+    # the answer is about the point asked, not the ground under the vehicle
+    assert [r.terrain_height_m for r in svc.stats.checks] == [pytest.approx(ours + 3.0, abs=1e-3)]
+    assert svc.last_report.lat_deg == pytest.approx(37.028) and len(svc.stats.reports) == 2
 
 
 def test_corner_not_on_ardupilots_grid_is_served_from_the_corner():

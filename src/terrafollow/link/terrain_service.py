@@ -90,7 +90,8 @@ class TerrainStats:
     bytes_sent: int = 0
     first_request_s: float | None = None
     last_send_s: float | None = None
-    reports: list[TerrainReport] = field(default_factory=list)
+    reports: list[TerrainReport] = field(default_factory=list)   # the vehicle's own, about the ground under it
+    checks: list[TerrainReport] = field(default_factory=list)    # answers to TERRAIN_CHECK, about the point asked
 
 
 @dataclass
@@ -218,11 +219,11 @@ class TerrainService:
         now = self.clock()
         rep = TerrainReport(now, msg.lat * 1e-7, msg.lon * 1e-7, int(msg.spacing), float(msg.terrain_height),
                             float(msg.current_height), int(msg.pending), int(msg.loaded))
-        self.stats.reports.append(rep)
-        check = self._checks.pop((int(msg.lat), int(msg.lon)), None)
-        if check is not None:
+        if self._checks.pop((int(msg.lat), int(msg.lon)), None) is not None:
+            self.stats.checks.append(rep)
             self._log_check(rep)
             return
+        self.stats.reports.append(rep)
         changed = (rep.pending == 0) != (self._last_pending == 0)
         if changed or now - self._last_logged_report_s >= self.config.report_interval_s:
             self._last_logged_report_s = now
