@@ -199,11 +199,15 @@ def simulate_batch(
     kept: dict[str, list[NDArray[np.float64]]] = {k: [] for k in (*_RECORDED, "active")}
     bar = _progress(progress, route.length_m)
 
+    fast = compiled.supports(ctrl, veh)
+    # the compiled loop samples the terrain in compiled calls too: the reference's heights to the last bit
+    local_ground = terrain.compiled_ground(frame) if fast else terrain.local_ground(frame)
+
     def flush(rows: dict[str, NDArray[np.float64]]) -> None:
         """Terrain under the vehicles and the summary for the periods (K, N) collected since the last flush."""
         if not rows["t_s"].shape[0]:
             return
-        under, valid = terrain.heights_local_m(frame, rows["east_m"], rows["north_m"], with_mask=True)
+        under, valid = local_ground(rows["east_m"], rows["north_m"])
         bad = rows["active"] & ~valid
         if bad.any():
             r, i = (int(x[0]) for x in np.nonzero(bad))
@@ -220,10 +224,13 @@ def simulate_batch(
         if bar is not None:
             bar.update(min(float(acc.hdist[0]), bar.total) - bar.n)
 
-    fly = _fly_compiled if compiled.supports(ctrl, veh) else _fly_python
     chunk = max(1, min(_CHUNK_PERIODS, _CHUNK_VALUES // n))
     try:
-        active = fly(veh, ctrl, rng, steps, period, latency_s, acc, flush, chunk)
+        if fast:
+            active = _fly_compiled(veh, ctrl, local_ground if adjust else ctrl.ground, rng, steps, period, latency_s,
+                                   acc, flush, chunk)
+        else:
+            active = _fly_python(veh, ctrl, rng, steps, period, latency_s, acc, flush, chunk)
     finally:
         if bar is not None:
             bar.close()
@@ -273,9 +280,10 @@ def _fly_python(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accu
     return active
 
 
-def _fly_compiled(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush,
+def _fly_compiled(veh, ctrl, ground, rng, steps: int, period: float, latency_s, acc: _Accumulator, flush,
                   chunk_periods: int) -> NDArray[np.bool_]:
-    """``_fly_python`` for the paper's controller on the compiled vehicle, in compiled calls (``sim.compiled``)."""
+    """``_fly_python`` for the paper's controller on the compiled vehicle, in compiled calls (``sim.compiled``);
+    ``ground`` answers the controller's terrain queries in place of ``ctrl.ground`` (the same heights)."""
     loop = compiled.CompiledLoop(veh, ctrl, rng, chunk_periods)
     n = veh.n
     active = np.ones(n, bool)
@@ -289,7 +297,7 @@ def _fly_compiled(veh, ctrl, rng, steps: int, period: float, latency_s, acc: _Ac
 
     for k in range(steps):
         latency = default_latency if latency_s is None else _checked_latency(latency_s(k * period))
-        if not loop.period(r, k * period, latency, ctrl.ground, active, acc.flight_time_s, acc.completed):
+        if not loop.period(r, k * period, latency, ground, active, acc.flight_time_s, acc.completed):
             r += 1
             break
         r += 1

@@ -109,6 +109,8 @@ class Terrain:
         self._from_wgs84 = [None if g.is_wgs84_lonlat else _transformer(g.crs, g.tiles, to_wgs84=False) for g in grids]
         self._scalar = list(zip(grids, self._from_wgs84))
         self._frame_tr: OrderedDict[tuple[float, float], list[Transformer]] = OrderedDict()
+        self._compiled: OrderedDict[tuple[float, float], Any] = OrderedDict()
+        self._blocks: Any = None
         self._info: tuple[DEMInfo, ...] | None = None
         self.bounds_wgs84: tuple[float, float, float, float] = self._bounds()
 
@@ -165,6 +167,8 @@ class Terrain:
         for t in self._tiles:
             t.close()
         self._cache.clear()
+        if self._blocks is not None:
+            self._blocks.clear()
 
     def __enter__(self) -> "Terrain":
         return self
@@ -326,6 +330,23 @@ class Terrain:
                         if st == OK:
                             return np.array([hv]), np.ones(1, bool)
             return general(east_m, north_m)
+        return ground
+
+    def compiled_ground(self, frame: LocalFrame) -> Callable[[ArrayLike, ArrayLike], Any]:
+        """:meth:`local_ground` in compiled calls (numba; :mod:`terrafollow.terrain.sampler`): the same
+        heights and validity to the last bit, for the simulator's compiled loop."""
+        from terrafollow.terrain.sampler import BlockTable, CompiledGround  # numba, loaded when first used
+
+        key = (frame.origin_lat_deg, frame.origin_lon_deg)
+        ground = self._compiled.get(key)
+        if ground is None:
+            if self._blocks is None:
+                self._blocks = BlockTable(self._grids, self._cache.max_bytes)
+            ground = self._compiled[key] = CompiledGround(self, frame, self._blocks)
+            if len(self._compiled) > _FRAME_CACHE_SIZE:
+                self._compiled.popitem(last=False)
+        else:
+            self._compiled.move_to_end(key)
         return ground
 
     def heights_local_m(self, frame: LocalFrame, east_m: ArrayLike, north_m: ArrayLike, with_mask: bool = False) -> Any:
