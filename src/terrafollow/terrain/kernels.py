@@ -15,9 +15,10 @@ tiles or touches a void comes back marked for the reference path (``Grid.bilinea
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 ORDER = 6          # PROJ_ETMERC_ORDER
 DEG_TO_RAD = 0.017453292519943296   # PROJ's DEG_TO_RAD (and the "deg" unit's factor)
@@ -38,6 +39,9 @@ G_ROWS, G_COLS, G_KIND = 6, 7, 8
 # grid row and col, its width, its offset in the buffer
 E_GRID, E_R0, E_R1, E_C0, E_C1, E_RLO, E_CLO, E_W, E_OFF = range(9)
 EDGE_TOL = 1e-6    # as ``mosaic.EDGE_TOL``
+PARALLEL_MIN_POINTS = 16384
+"""Queries from this size share their points among numba's threads (the ground under a chunk of
+rows): below it waking the second thread costs about what it saves, and on a loaded machine more."""
 
 
 def etmerc_params(es: float, k0: float, phi0: float, lam0: float, x0: float, y0: float, a: float) -> np.ndarray:
@@ -238,8 +242,7 @@ def to_native(frame_p, kind, native_p, east, north, x_out, y_out):
             x_out[k], y_out[k] = tmerc_forward(native_p, lam, phi)
 
 
-@njit(cache=True)
-def sample(params, grid_f, entries, buf, given, east, north, h_out, valid_out, info):
+def _sample(params, grid_f, entries, buf, given, east, north, h_out, valid_out, info):
     """Heights at local points (east, north) metres into ``h_out`` (NaN unless ``valid_out``); returns how
     many points the caller has still to answer (``info[:, 0]`` ``S_BLOCK`` or above).
 
@@ -250,7 +253,7 @@ def sample(params, grid_f, entries, buf, given, east, north, h_out, valid_out, i
     ``GIVEN`` grids. ``info`` (M, 4): status (``S_*``), then grid, quad row, quad col where ``S_BLOCK``.
     """
     pending = 0
-    for k in range(east.shape[0]):
+    for k in prange(east.shape[0]):  # a range where compiled without parallel=True
         h_out[k] = math.nan
         valid_out[k] = False
         info[k, 0] = S_OUTSIDE
@@ -310,3 +313,16 @@ def sample(params, grid_f, entries, buf, given, east, north, h_out, valid_out, i
                 pending += 1
             break
     return pending
+
+
+def _named(fn, name):
+    """``fn`` under another name: numba caches a function's machine code by name, one per dispatcher."""
+    out = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    out.__qualname__ = out.__doc__ = name
+    return out
+
+
+sample = njit(cache=True)(_named(_sample, "sample"))
+sample.__doc__ = _sample.__doc__
+sample_parallel = njit(cache=True, parallel=True)(_named(_sample, "sample_parallel"))
+"""``sample`` with the points shared among numba's threads (from ``PARALLEL_MIN_POINTS``)."""

@@ -190,7 +190,8 @@ class CompiledGround:
 
     def _run(self, e: NDArray[np.float64], n: NDArray[np.float64], given: NDArray[np.float64], h: NDArray[np.float64],
              valid: NDArray[np.bool_], info: NDArray[np.int64]) -> int:
-        return kernels.sample(self._params, self._grid_f, self._blocks.entries, self._blocks.buf, given, e, n, h,
+        run = kernels.sample_parallel if e.size >= kernels.PARALLEL_MIN_POINTS else kernels.sample
+        return run(self._params, self._grid_f, self._blocks.entries, self._blocks.buf, given, e, n, h,
                               valid, info)
 
     def _given(self, e: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
