@@ -32,10 +32,13 @@ t2 = time.perf_counter()
 from terrafollow.scenario import builtin_mission
 from terrafollow.sim.simulator import simulate_batch
 from terrafollow.terrain import builtin_terrain
+from terrafollow.geodesy import LocalFrame
 with builtin_terrain() as terrain:
     t3 = time.perf_counter()
+    terrain.compiled_ground(LocalFrame(36.59, -84.25))(np.zeros(1), np.zeros(1))
+    t4 = time.perf_counter()
     simulate_batch(terrain, builtin_mission(), ControllerParams(), max_time_s=0.4)
-print(t1 - t0, t2 - t1, time.perf_counter() - t3)
+print(t1 - t0, t2 - t1, time.perf_counter() - t4, t4 - t3)
 """
 
 
@@ -90,9 +93,9 @@ def python_loop():
 
 
 def first_call_s() -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Wall time (s) of the first vehicle ``advance``, the first controller ``step`` and the first
-    (two-period) simulation (its loop's kernels) in a fresh process, numba's cache empty
-    (compiling), then in another with the cache warm (loading)."""
+    """Wall time (s) of the first vehicle ``advance``, the first controller ``step``, the first
+    (two-period) simulation (its loop's kernels) and the first compiled terrain query in a fresh
+    process, numba's cache empty (compiling), then in another with the cache warm (loading)."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         outs = [subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, check=True, capture_output=True,

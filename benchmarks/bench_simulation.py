@@ -109,6 +109,21 @@ def main() -> None:
               f"{median / len(obs) * 1e3:.3f} ms median ({cpu / len(obs) * 1e3:.3f} ms CPU) over the {len(obs)} periods "
               f"of the flight; goal < 0.2 ms: {'PASS' if per < 2e-4 else 'FAIL'}")
 
+        # the terrain queries of the compiled loop (Terrain.compiled_ground) against the reference
+        # (PROJ + NumPy bilinear), at the flight's positions: batches of 1000 and one point at a time
+        compiled_ground, reference_ground = terrain.compiled_ground(frame), terrain.local_ground(frame)
+        east, north = np.asarray(log.east_m), np.asarray(log.north_m)
+        batch = (np.resize(east, 1000), np.resize(north, 1000))
+        singles = [(east[k:k + 1], north[k:k + 1]) for k in range(0, east.size, max(1, east.size // 1000))]
+        figures = []
+        for ground in (compiled_ground, reference_ground):
+            b, _, _, _ = runs(lambda: [ground(*batch) for _ in range(20)])  # noqa: B023
+            one, _, _, _ = runs(lambda: [ground(*p) for p in singles])  # noqa: B023
+            figures.append((b / 20 / 1000 * 1e6, one / len(singles) * 1e6))
+        (cb, c1), (rb, r1) = figures
+        print(f"terrain query at the flight's points: {cb:.3f} us per point in batches of 1000 vs reference {rb:.3f} "
+              f"({rb / cb:.1f}x); one point {c1:.1f} us vs {r1:.1f} us ({r1 / c1:.1f}x)")
+
     cases = tuple(random_routes((BUILTIN_DEM,), 2, seed=1, leg_m=500.0))
     setup = MissionSetup(cases=cases, replicates=1)
     grid = Grid.of(kp=[0.5, 1.0, 1.5, 2.0, 2.5], kd=[0.1, 0.5, 1.0, 1.5, 1.9], look_ahead_m=[0.0, 4.0, 8.0, 16.0])

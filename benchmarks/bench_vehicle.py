@@ -39,7 +39,8 @@ def main() -> None:
     cold, warm = first_call_s()
     print(f"first call in a fresh process, numba cache empty (compile) / warm (load): vehicle advance "
           f"{cold[0]:.2f} / {warm[0]:.3f} s, controller step {cold[1]:.2f} / {warm[1]:.3f} s, simulation loop "
-          f"{cold[2]:.2f} / {warm[2]:.3f} s (the multi-threaded vehicle kernel, N >= 256, compiles on its first use too)")
+          f"{cold[2]:.2f} / {warm[2]:.3f} s, terrain sampler {cold[3]:.2f} / {warm[3]:.3f} s (the multi-threaded vehicle "
+          f"kernel, N >= 256, and terrain sampler, >= 16384 points, compile on their first use too)")
     fly(Multicopter, 1, 1.0)
     fly(Multicopter, kernels.PARALLEL_MIN_N, 1.0)  # the multi-threaded kernel compiled or loaded
     for n, duration_s in ((1, 650.0), (1000, 100.0)):
