@@ -94,7 +94,8 @@ def etmerc_params(es: float, k0: float, phi0: float, lam0: float, x0: float, y0:
 
 @njit(cache=True)
 def _gatg(p, o, b, cos_2b, sin_2b):
-    """Gaussian <-> geodetic latitude, real Clenshaw summation over p[o:o + ORDER]."""
+    """b + the sin(2k b) series over p[o:o + ORDER], real Clenshaw summation (PROJ's ``gatg``; its
+    ``clens`` is the same sum without the b)."""
     h = 0.0
     h2 = 0.0
     two_cos_2b = 2 * cos_2b
@@ -106,21 +107,6 @@ def _gatg(p, o, b, cos_2b, sin_2b):
         h2 = h1
         h1 = h
     return b + h * sin_2b
-
-
-@njit(cache=True)
-def _clens(p, o, arg_r):
-    """Real Clenshaw summation of sin series over p[o:o + ORDER]."""
-    r = 2 * math.cos(arg_r)
-    hr1 = 0.0
-    k = ORDER - 1
-    hr = p[o + k]
-    while k > 0:
-        k -= 1
-        hr2 = hr1
-        hr1 = hr
-        hr = -hr2 + r * hr1 + p[o + k]
-    return math.sin(arg_r) * hr
 
 
 @njit(cache=True)
@@ -150,7 +136,7 @@ def _clen_s(p, o, sin_arg_r, cos_arg_r, sinh_arg_i, cosh_arg_i):
 def _setup_origin(p, phi0):
     """Gaussian latitude of the origin and its normalised northing (``Zb / -Qn``)."""
     z = _gatg(p, _CBG, phi0, math.cos(2 * phi0), math.sin(2 * phi0))
-    return z + _clens(p, _GTU, 2 * z)
+    return _gatg(p, _GTU, z, math.cos(2 * z), math.sin(2 * z))  # PROJ's z + clens(gtu, 2 z): the same sum
 
 
 @njit(cache=True)
