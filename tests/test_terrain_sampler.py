@@ -121,7 +121,7 @@ def test_the_block_table_stays_within_the_cache_bound() -> None:
         ground = terrain.compiled_ground(frame)
         for seed in range(3):
             _assert_reference(terrain, frame, *_local_points(terrain, frame, 1000, seed=seed, margin=0.0))
-            assert ground._blocks.buf.nbytes <= 1 << 20
+            assert ground._blocks.buf.nbytes <= 1 << 20 and len(ground._blocks.entries) >= 1
 
 
 def test_errors_are_the_reference_errors() -> None:

@@ -106,14 +106,9 @@ class BlockTable:
 
     def clear(self) -> None:
         self._rows: list[list[int]] = []
-        self._chunks: list[NDArray[np.float32]] = []
-        self._size = 0
-        self._pack()
-
-    def _pack(self) -> None:
-        self.entries = np.array(self._rows, np.int64).reshape(-1, 9)
-        self.buf = np.concatenate(self._chunks) if self._chunks else np.zeros(1, np.float32)
-        self._chunks = [self.buf] if self._chunks else []
+        self.entries = np.zeros((0, 9), np.int64)
+        self.buf = np.zeros(1, np.float32)
+        self._size = 0  # cells of ``buf`` in use
 
     def register(self, g: int, i0: int, j0: int) -> bool:
         """Register the block holding the quad (i0, j0) of grid g (``Grid._quad_block``, which reads it
@@ -126,10 +121,15 @@ class BlockTable:
         r0, r1, c0, c1 = grid._memo[:4]
         if (self._size + blk.size) * 4 > self._max_bytes:  # float32 cells
             self.clear()
+        end = self._size + blk.size
+        if end > self.buf.size:  # room for as much again, within the bound
+            grown = np.empty(min(max(2 * end, 1 << 16), max(end, self._max_bytes // 4)), np.float32)
+            grown[:self._size] = self.buf[:self._size]
+            self.buf = grown
+        self.buf[self._size:end] = blk.ravel()
         self._rows.append([g, r0, r1, c0, c1, r_lo, c_lo, blk.shape[1], self._size])
-        self._chunks.append(np.ascontiguousarray(blk, np.float32).ravel())
-        self._size += blk.size
-        self._pack()
+        self.entries = np.array(self._rows, np.int64)
+        self._size = end
         return True
 
 
@@ -191,8 +191,7 @@ class CompiledGround:
     def _run(self, e: NDArray[np.float64], n: NDArray[np.float64], given: NDArray[np.float64], h: NDArray[np.float64],
              valid: NDArray[np.bool_], info: NDArray[np.int64]) -> int:
         run = kernels.sample_parallel if e.size >= kernels.PARALLEL_MIN_POINTS else kernels.sample
-        return run(self._params, self._grid_f, self._blocks.entries, self._blocks.buf, given, e, n, h,
-                              valid, info)
+        return run(self._params, self._grid_f, self._blocks.entries, self._blocks.buf, given, e, n, h, valid, info)
 
     def _given(self, e: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
         """PROJ's native coordinates for the grids the kernels do not project to, (2, G, M)."""
