@@ -92,22 +92,27 @@ def test_voids_and_the_tile_seam_come_out_as_the_reference_has_them() -> None:
         assert valid[2 * offsets.size ** 2:].all()
 
 
-def test_a_projection_the_kernels_do_not_know_keeps_proj(tmp_path) -> None:
-    """A DEM in ETRS89 / LAEA Europe (EPSG:3035): PROJ gives its coordinates, the kernels the rest."""
+@pytest.mark.parametrize("crs, origin, compiled_projection", [
+    ("EPSG:3035", (3_400_000.0, 2_000_000.0), False),   # ETRS89 / LAEA Europe: PROJ gives its coordinates
+    ("EPSG:25830", (720_000.0, 4_370_000.0), True),     # ETRS89 / UTM 30N, the Spanish national DEMs' CRS
+    ("EPSG:23030", (720_000.0, 4_370_000.0), True),     # ED50 / UTM 30N (International 1924)
+])
+def test_dems_in_other_crss(tmp_path, crs, origin, compiled_projection) -> None:
+    """A projection the kernels do not know keeps PROJ for that DEM's coordinates; the UTM ones they do."""
     import rasterio
     from rasterio.transform import from_origin
 
-    path = tmp_path / "laea.tif"
+    path = tmp_path / "dem.tif"
     yy, xx = np.mgrid[0:120, 0:150]
     z = (300.0 + 20.0 * np.sin(xx / 9.0) + 0.7 * yy).astype("float32")
     z[40, 70] = -9999.0
     with rasterio.open(path, "w", driver="GTiff", height=120, width=150, count=1, dtype="float32", nodata=-9999.0,
-                       crs="EPSG:3035", transform=from_origin(3_400_000.0, 2_000_000.0, 25.0, 25.0)) as ds:
+                       crs=crs, transform=from_origin(*origin, 25.0, 25.0)) as ds:
         ds.write(z, 1)
     with Terrain.open(path) as terrain:
         w, s, e, n = terrain.bounds_wgs84
         frame = LocalFrame((s + n) / 2, (w + e) / 2)
-        assert terrain.compiled_ground(frame).compiled_projection == (False,)
+        assert terrain.compiled_ground(frame).compiled_projection == (compiled_projection,)
         valid = _assert_reference(terrain, frame, *_local_points(terrain, frame, 1500, seed=5))
         assert 0.3 < valid.mean() < 0.9
 

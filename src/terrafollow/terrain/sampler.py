@@ -35,11 +35,13 @@ if TYPE_CHECKING:
     from terrafollow.terrain.mosaic import Grid
     from terrafollow.terrain.terrain import Terrain
 
-_ELLIPSOID_RF = {"WGS84": (6378137.0, 298.257223563), "GRS80": (6378137.0, 298.257222101)}
+# (semi-major axis m, inverse flattening) of the ellipsoids PROJ names in a UTM step: WGS 84, GRS 1980
+# (ETRS89, NAD83), International 1924 (ED50)
+_ELLIPSOID_RF = {"WGS84": (6378137.0, 298.257223563), "GRS80": (6378137.0, 298.257222101), "intl": (6378388.0, 297.0)}
 _NUM = r"(-?[0-9.]+(?:e[-+]?[0-9]+)?)"
 _FRAME = re.compile(rf"^proj=pipeline step inv proj=tmerc lat_0={_NUM} lon_0={_NUM} k=1 x_0=0 y_0=0 ellps=WGS84 ")
 _TO_DEGREES = "step proj=unitconvert xy_in=rad xy_out=deg"
-_TO_UTM = re.compile(r"^step proj=utm zone=([0-9]+)( south)? ellps=(WGS84|GRS80)$")
+_TO_UTM = re.compile(r"^step proj=utm zone=([0-9]+)( south)? ellps=(WGS84|GRS80|intl)$")
 _CHECK_POINTS = 9   # per side of the grid of check points over a DEM
 
 
@@ -66,7 +68,7 @@ def frame_params(tr: Transformer) -> tuple[NDArray[np.float64], str] | None:
 
 
 def native_params(rest: str) -> tuple[int, NDArray[np.float64]] | None:
-    """(kind, parameters) of the DEM side of a pipeline: degrees, or a UTM zone on WGS84 / GRS80."""
+    """(kind, parameters) of the DEM side of a pipeline: degrees, or a UTM zone on one of ``_ELLIPSOID_RF``."""
     if rest == _TO_DEGREES:
         return kernels.GEOGRAPHIC, np.zeros(kernels.TMERC_SIZE)
     m = _TO_UTM.match(rest)
