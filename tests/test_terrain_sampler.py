@@ -62,9 +62,9 @@ def test_compiled_heights_are_the_reference_heights_on_the_builtin_dem() -> None
         w, s, e, n = terrain.bounds_wgs84
         frame = LocalFrame((s + n) / 2, (w + e) / 2)
         assert terrain.compiled_ground(frame).compiled_projection == (True,)
-        east, north = _local_points(terrain, frame, 2000, seed=3)
-        valid = _assert_reference(terrain, frame, east.reshape(40, 50), north.reshape(40, 50))  # any shape, as flush
-        assert valid.shape == (40, 50) and 0.5 < valid.mean() < 0.95
+        east, north = _local_points(terrain, frame, 20_000, seed=3)  # the threaded kernel (from 16 384 points)
+        valid = _assert_reference(terrain, frame, east.reshape(100, 200), north.reshape(100, 200))  # any shape, as flush
+        assert valid.shape == (100, 200) and 0.5 < valid.mean() < 0.95
 
 
 @pytest.mark.shared_data
