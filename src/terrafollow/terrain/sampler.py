@@ -168,12 +168,13 @@ class CompiledGround:
 
     def __call__(self, east_m: ArrayLike, north_m: ArrayLike) -> Any:
         if type(east_m) is np.ndarray and type(north_m) is np.ndarray and east_m.ndim == 1 \
-                and east_m.shape == north_m.shape and east_m.dtype == north_m.dtype == np.float64:
+                and east_m.shape == north_m.shape and east_m.dtype == north_m.dtype == np.float64 \
+                and east_m.flags.c_contiguous and north_m.flags.c_contiguous:
             e, n, shape = east_m, north_m, east_m.shape  # the loop's arrays: no copies
         else:
             east, north = np.broadcast_arrays(np.asarray(east_m, float), np.asarray(north_m, float))
             shape = east.shape
-            e, n = east.ravel(), north.ravel()
+            e, n = np.ascontiguousarray(east.ravel()), np.ascontiguousarray(north.ravel())
         h = np.empty(e.size)
         valid = np.empty(e.size, bool)
         info = self._info if self._info.shape[0] == e.size else np.empty((e.size, 4), np.int64)
