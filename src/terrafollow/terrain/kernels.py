@@ -20,6 +20,8 @@ import types
 import numpy as np
 from numba import njit, prange
 
+from terrafollow.terrain.mosaic import EDGE_TOL, OK, OUTSIDE
+
 ORDER = 6          # PROJ_ETMERC_ORDER
 DEG_TO_RAD = 0.017453292519943296   # PROJ's DEG_TO_RAD (and the "deg" unit's factor)
 _MAX_CE = 2.623395162778            # PROJ's domain limit of the normalised easting (150 degrees)
@@ -29,8 +31,8 @@ _CGB, _CBG, _UTG, _GTU = 8, 14, 20, 26
 TMERC_SIZE = 32
 
 RAD_TO_DEG = 1.0 / DEG_TO_RAD       # PROJ's unitconvert factor from "rad" to "deg"
-# sampler status codes (``mosaic.OK`` and ``mosaic.OUTSIDE`` as the reference has them)
-S_OK, S_OUTSIDE, S_BLOCK, S_REFERENCE, S_NONFINITE = 0, 2, 3, 4, 5
+# sampler status codes: the reference's OK and OUTSIDE, then the points the caller answers
+S_OK, S_OUTSIDE, S_BLOCK, S_REFERENCE, S_NONFINITE = OK, OUTSIDE, 3, 4, 5
 # projections of a grid: geographic degrees, a transverse Mercator / UTM, native coordinates given (PROJ)
 GEOGRAPHIC, TMERC, GIVEN = 0, 1, 2
 # grid_f columns after the inverse affine (6)
@@ -38,7 +40,6 @@ G_ROWS, G_COLS, G_KIND = 6, 7, 8
 # entry columns: its grid, rows [r0, r1) x cols [c0, c1) of the quad top-left cells it holds, its first
 # grid row and col, its width, its offset in the buffer
 E_GRID, E_R0, E_R1, E_C0, E_C1, E_RLO, E_CLO, E_W, E_OFF = range(9)
-EDGE_TOL = 1e-6    # as ``mosaic.EDGE_TOL``
 PARALLEL_MIN_POINTS = 16384
 """Queries from this size share their points among numba's threads (the ground under a chunk of
 rows): below it waking the second thread costs about what it saves, and on a loaded machine more."""
@@ -304,11 +305,10 @@ def _sample(params, grid_f, entries, buf, given, east, north, h_out, valid_out, 
 def _named(fn, name):
     """``fn`` under another name: numba caches a function's machine code by name, one per dispatcher."""
     out = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
-    out.__qualname__ = out.__doc__ = name
+    out.__qualname__, out.__doc__ = name, fn.__doc__
     return out
 
 
 sample = njit(cache=True)(_named(_sample, "sample"))
-sample.__doc__ = _sample.__doc__
 sample_parallel = njit(cache=True, parallel=True)(_named(_sample, "sample_parallel"))
 """``sample`` with the points shared among numba's threads (from ``PARALLEL_MIN_POINTS``)."""
