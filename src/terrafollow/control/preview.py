@@ -54,6 +54,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from terrafollow.control.height_plan import optimal_height_m
 from terrafollow.control.pd import PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S
 from terrafollow.control.route_profile import RouteProfile
 from terrafollow.control.terrain_following import (
@@ -99,7 +100,8 @@ class PreviewParams:
         paper's 15 m/s command does (ArduCopter caps it at the lean limit).
     step_m : route profile sample spacing, m.
     kp (N,) : feedback gain on the height error, (m/s)/m.
-    ff_lead_s (N,) : the feed-forward takes the plan's slope this far ahead (vehicle response lag), s.
+    ff_lead_s (N,) : the feed-forward is the plan's climb this far ahead, s (None: when the command takes effect,
+        :func:`vertical_lead_s`).
     sensing_lag_s (N,) : delay of the sensed altitude: the error compares it with the plan this far back, s
         (None: the vehicle's sensing delay plus its altitude-filter lag).
     speed_lead_s : the speed command is the plan this far ahead, s (None: the autopilot's horizontal lag,
@@ -127,7 +129,7 @@ class PreviewParams:
     speed_fraction: float = 1.05
     step_m: float = 5.0
     kp: ArrayLike = 1.0
-    ff_lead_s: ArrayLike = 0.2
+    ff_lead_s: ArrayLike | None = None
     sensing_lag_s: ArrayLike | None = None
     speed_lead_s: float | None = None
     turn_lead_s: float | None = None
@@ -230,6 +232,13 @@ def _fill_invalid(x: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[n
     return x[pick]
 
 
+def _arrival_s(distance_m: NDArray[np.float64], speed_mps: NDArray[np.float64]) -> NDArray[np.float64]:
+    """When each sample is passed (s) at ``speed_mps`` (constant acceleration between samples); inf past a stop."""
+    mean = 0.5 * (speed_mps[1:] + speed_mps[:-1])
+    dt = np.where(mean > 0, np.diff(distance_m) / np.maximum(mean, 1e-9), np.inf)
+    return np.concatenate(([0.0], np.cumsum(dt)))
+
+
 _TOP_ALT_M = np.arange(-500.0, 6001.0, 500.0)
 _TOP_CLIMB_MPS = np.arange(-6.0, 6.01, 1.0)
 
@@ -263,6 +272,15 @@ def horizontal_lag_s(vehicle: Any) -> float:
     the acceleration at the jerk limit, and as much again for the square-root controller whose gain is
     PSC_JERK_XY / WPNAV_ACCEL (1 s on the default parameters)."""
     return 2.0 * float(vehicle.wpnav_accel_mps2) / float(vehicle.psc_jerk_xy_mps3)
+
+
+def vertical_lead_s(vehicle: Any) -> float:
+    """How far (s) the vehicle's climb rate trails a climb command: the command latency, AC_PosControl's shaping
+    (the desired climb follows a ramp WPNAV_ACCEL_Z / PSC_JERK_Z behind, the square-root controller's 1 / gain)
+    and the climb's response to its target (``VehicleParams.vertical_response_lag_s``): 0.43 s on the defaults.
+    The feed-forward is the plan's climb that far ahead."""
+    return float(vehicle.command_latency_s + vehicle.wpnav_accel_z_mps2 / vehicle.psc_jerk_z_mps3
+                 + vehicle.vertical_response_lag_s)
 
 
 def accel_passes(cap2_mps2: NDArray[np.float64], distance_m: NDArray[np.float64], accel_mps2: float,
@@ -407,11 +425,11 @@ class PreviewController(TerrainFollowingController):
         lead = horizontal_lag_s(self.vehicle)
         self._speed_lead = lead if params.speed_lead_s is None else float(params.speed_lead_s)
         self._turn_lead = lead if params.turn_lead_s is None else float(params.turn_lead_s)
-        lag = params.sensing_lag_s
-        if lag is None:
-            lag = self.vehicle.sensing_delay_s + self.vehicle.sensing_lag_s
-        per = {name: np.broadcast_to(np.asarray(lag if name == "sensing_lag_s" else getattr(params, name), float),
-                                     (self.n,)) for name in _PER_VEHICLE}
+        derived = {"sensing_lag_s": self.vehicle.sensing_delay_s + self.vehicle.sensing_lag_s,
+                   "ff_lead_s": vertical_lead_s(self.vehicle)}
+        per = {name: np.broadcast_to(np.asarray(derived[name] if getattr(params, name) is None
+                                                else getattr(params, name), float), (self.n,))
+               for name in _PER_VEHICLE}
         self._kp, self._ff_lead, self._lag = per["kp"], per["ff_lead_s"], per["sensing_lag_s"]
         self._vmax_ver_n = per["max_v_ver_mps"]
         keys = np.column_stack([per[k] for k in _PLAN_KEYS])
@@ -422,6 +440,7 @@ class PreviewController(TerrainFollowingController):
         self._slope = np.stack([p[1] for p in plans])       # (C, K) dh/ds
         self._cap = np.stack([p[2] for p in plans])         # (C, K) m/s
         self._floor = np.stack([p[3] for p in plans])       # (C, K) raw floor: envelope + floor share of AGL
+        self._effective = np.stack([p[4] for p in plans])   # (C, K) distance at full horizontal acceleration, m
         self._ground = _fill_invalid(self.profile.ground_m, self.profile.valid)[None, :].repeat(len(plans), axis=0)
         d = self.profile
         v_top = float(np.max(self._cap)) if self._cap.size else 0.0
@@ -436,17 +455,42 @@ class PreviewController(TerrainFollowingController):
         from scipy.ndimage import maximum_filter1d
 
         p, d = self.preview, self.profile
-        ds = d.step_m
         ground = _fill_invalid(d.ground_m, d.valid)
         envelope = _fill_invalid(d.envelope_m, d.valid)
-        size = max(1, int(round(c["smoothing_m"] / ds)) | 1)
+        size = max(1, int(round(c["smoothing_m"] / d.step_m)) | 1)
         wanted = _box(ground + c["target_agl_m"], size)
         floor = np.maximum(ground + c["floor_fraction"] * c["target_agl_m"], envelope + p.envelope_margin_m)
         smooth_floor = _box(floor, size)
         # a moving average cuts below a crest: lift it by the deficit, spread so that it stays >= the floor
         deficit = np.maximum(floor - smooth_floor, 0.0)
         smooth_floor = smooth_floor + _box(maximum_filter1d(deficit, size=size, mode="nearest"), size)
-        height = np.maximum(wanted, smooth_floor)
+        average = np.maximum(wanted, smooth_floor)
+        grade = np.abs(np.gradient(ground, d.distance_m)) if ground.size > 1 else np.zeros(1)
+        v_climb = c["climb_fraction"] * c["max_v_ver_mps"]
+        # the climb limit holds on the ground's own slope, which the height plan follows, not the average's
+        with np.errstate(divide="ignore"):
+            cap = np.minimum(self._speed_caps(average, c), np.where(grade > 0, v_climb / grade, np.inf))
+        # speeding up or braking on a slope changes the climb rate: slope x acceleration stays within accel_z
+        share = np.minimum(1.0, 0.5 * c["accel_z_mps2"] / (max(p.accel_hor_mps2, p.decel_hor_mps2)
+                                                     * np.maximum(np.maximum(grade[1:], grade[:-1]), 1e-9)))
+        effective = np.concatenate(([0.0], np.cumsum(share * np.diff(d.distance_m))))
+        # the optimal plan at the moving average's speed profile: the wanted height within the vertical limits
+        time = _arrival_s(d.distance_m, np.sqrt(accel_passes(cap ** 2, effective, p.accel_hor_mps2,
+                                                               p.decel_hor_mps2, 0.0)))
+        veh = self.vehicle
+        height = optimal_height_m(d.distance_m, ground + c["target_agl_m"], floor, time, v_climb,
+                                  c["accel_z_mps2"], float(veh.psc_jerk_z_mps3), speed_up_mps=veh.wpnav_speed_up_mps,
+                                  speed_dn_mps=veh.wpnav_speed_dn_mps)
+        slope = np.gradient(height, d.distance_m) if height.size > 1 else np.zeros(1)
+        return height, slope, cap, floor, effective
+
+    def _speed_caps(self, height: NDArray[np.float64], c: dict[str, float]) -> NDArray[np.float64]:
+        """The speed cap (K,) at each sample flying ``height``: climb, vertical acceleration, lean limit at that
+        climb, arcs, waypoints, and a stop a stand-off before missing terrain."""
+        from scipy.ndimage import maximum_filter1d
+
+        p, d = self.preview, self.profile
+        ds = d.step_m
         slope = np.gradient(height, d.distance_m) if height.size > 1 else np.zeros(1)
         curvature = np.abs(np.gradient(slope, d.distance_m)) if height.size > 1 else np.zeros(1)
         curvature = maximum_filter1d(curvature, size=3, mode="nearest")
@@ -473,20 +517,24 @@ class PreviewController(TerrainFollowingController):
         if math.isfinite(bad):
             standoff = 0.5 * d.cell_m + p.acceptance_radius_m + 2 * ds
             cap[d.distance_m >= bad - standoff] = 0.0
-        return height, slope, cap, floor
+        return cap
 
     def plan(self, i: int = 0) -> RoutePlan:
         """Vehicle ``i``'s whole-route plan from a hover at the first waypoint (what ``check`` reports)."""
         d, p = self.profile, self.preview
         c = int(self._cfg[i])
-        v2 = accel_passes(self._cap[c] ** 2, d.distance_m, p.accel_hor_mps2, p.decel_hor_mps2, 0.0)
+        v2 = accel_passes(self._cap[c] ** 2, self._effective[c], p.accel_hor_mps2, p.decel_hor_mps2, 0.0)
         speed = np.sqrt(v2)
-        mean = 0.5 * (speed[1:] + speed[:-1])
-        dt = np.where(mean > 0, np.diff(d.distance_m) / np.maximum(mean, 1e-9), np.inf)
-        time = np.concatenate(([0.0], np.cumsum(dt)))
+        time = _arrival_s(d.distance_m, speed)
+        # the climb rate in time along the plan (slope x speed at a sample overstates it where the speed changes)
+        climb = self._slope[c] * speed
+        reached = np.flatnonzero(np.isfinite(time))
+        if reached.size > 1:
+            k = reached[-1] + 1
+            climb[:k] = np.gradient(self._height[c, :k], time[:k])
         return RoutePlan(distance_m=d.distance_m, ground_m=d.ground_m, envelope_m=d.envelope_m,
                          height_m=self._height[c], speed_mps=speed, cap_mps=self._cap[c],
-                         climb_mps=self._slope[c] * speed, time_s=time, clearance_m=self._height[c] - d.envelope_m)
+                         climb_mps=climb, time_s=time, clearance_m=self._height[c] - d.envelope_m)
 
     # ----------------------------------------------------------------------------------- control
     def reset(self) -> None:
@@ -541,12 +589,24 @@ class PreviewController(TerrainFollowingController):
         k_last = d.distance_m.size - 1
         idx = np.minimum((s_speed // d.step_m).astype(np.int64)[:, None] + self._offsets, k_last)     # (N, H)
         dist = d.distance_m[idx]
-        v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, dist, p.accel_hor_mps2, p.decel_hor_mps2)
-        q = (s_speed + v_est * self._speed_lead - dist[:, 0]) / d.step_m   # the plan where the vehicle is soon
-        j = np.minimum(np.maximum(q.astype(np.int64), 0), self._h - 2)
-        w = np.minimum(np.maximum(q - j, 0.0), 1.0)
+        v2 = accel_passes(self._cap[self._cfg[:, None], idx] ** 2, self._effective[self._cfg[:, None], idx],
+                          p.accel_hor_mps2, p.decel_hor_mps2)
         rows = np.arange(self.n)
-        v_plan = np.sqrt(v2[rows, j] * (1.0 - w) + v2[rows, j + 1] * w)
+
+        def planned(lead_s: float) -> NDArray[np.float64]:
+            q = (s_speed + v_est * lead_s - dist[:, 0]) / d.step_m   # the plan where the vehicle is soon
+            j = np.minimum(np.maximum(q.astype(np.int64), 0), self._h - 2)
+            w = np.minimum(np.maximum(q - j, 0.0), 1.0)
+            return np.sqrt(v2[rows, j] * (1.0 - w) + v2[rows, j + 1] * w)
+
+        # braking leads by the whole lag; a ramp up by half of it, the square-root controller's 1 / gain
+        # (at the whole lag the command ran twice the planned acceleration ahead of the vehicle)
+        v_plan = np.minimum(planned(self._speed_lead), planned(0.5 * self._speed_lead))
+        # speeding up on a slope: no faster than the share of the acceleration the climb leaves (the square-root
+        # controller of gain PSC_JERK_XY / WPNAV_ACCEL accelerates at gain x the speed error)
+        eff = self._effective[self._cfg[:, None], idx[:, :2]]
+        share = np.where(dist[:, 1] > dist[:, 0], (eff[:, 1] - eff[:, 0]) / np.maximum(dist[:, 1] - dist[:, 0], 1e-9), 1.0)
+        v_plan = np.minimum(v_plan, v_est + share * p.accel_hor_mps2 * 0.5 * self._speed_lead)
 
         # horizontal: the paper's steering direction at the planned speed
         cross, ue, un = self._cross_track(east, north)

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from terrafollow.control.pd import PAPER_KD, PAPER_KP
+from terrafollow.control.preview import vertical_lead_s
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.geodesy import LocalFrame, distance_m
 from terrafollow.mission import load_mission
@@ -202,7 +203,7 @@ class MissionSetup:
 
 TUNED: dict[str, dict[str, float]] = {
     "paper": {"kp": PAPER_KP, "kd": PAPER_KD, "look_ahead_m": 8.0},
-    "preview": {"smoothing_m": 20.0, "floor_fraction": 0.8, "kp": 1.0, "ff_lead_s": 0.2},
+    "preview": {"smoothing_m": 20.0, "floor_fraction": 0.8, "kp": 1.0, "ff_lead_s": vertical_lead_s(VehicleParams())},
 }
 """Each tunable controller's tuned parameters and their defaults (the paper's gains; the preview's defaults)."""
 
