@@ -244,3 +244,32 @@ def test_check_refuses_a_route_that_leaves_the_dem(tmp_path, capsys):
     assert main(["check", "--controller", "preview", "--mission", str(path)]) == 1
     out = capsys.readouterr().out
     assert "REFUSED" in out and "outside" in out
+
+
+def test_height_plan_is_the_wanted_height_where_the_limits_allow_and_within_them_elsewhere():
+    """A V-shaped valley (30 % down, 30 % up) at 10 m/s: 3 m/s of climb, within the limit, but the kinks ask an
+    unbounded acceleration. The QP plan is the wanted height away from the kinks (and the hover start), keeps the
+    climb, acceleration and jerk limits on its time grid, and never goes below a floor raised above the wanted."""
+    from terrafollow.control.height_plan import optimal_height_m
+    from terrafollow.control.preview import _arrival_s, accel_passes
+
+    s = np.arange(0.0, 1500.0, 5.0)
+    wanted = 140.0 - 0.3 * np.clip(s - 500.0, 0.0, 250.0) + 0.3 * np.clip(s - 750.0, 0.0, 250.0)
+    bump = np.clip(1.0 - np.abs(s - 1225.0) / 75.0, 0.0, 1.0)
+    floor = wanted - 8.0 + 10.0 * (3.0 * bump ** 2 - 2.0 * bump ** 3)   # 2 m above the wanted height at 1225 m
+    speed = np.sqrt(accel_passes(np.full(s.size, 100.0), s, 2.5, 2.5, 0.0))
+    time = _arrival_s(s, speed)
+    h = optimal_height_m(s, wanted, floor, time, 4.5, 1.0, 5.0)
+    assert np.all(h >= floor - 1e-9)
+    away = np.ones(s.size, bool)
+    for kink in (500.0, 750.0, 1000.0, 1225.0):
+        away &= np.abs(s - kink) > 100.0
+    away &= s > 100.0
+    np.testing.assert_allclose(h[away], wanted[away], atol=0.01)
+    assert h[s == 1225.0][0] - wanted[s == 1225.0][0] >= 2.0 - 1e-9
+    # the limits, in time at the samples (0.5 s apart at 10 m/s)
+    w = np.gradient(h, time)
+    a = np.gradient(w, time)
+    assert np.max(np.abs(w)) <= 4.5 * 1.01
+    assert np.max(np.abs(a)) <= 1.0 * 1.05
+    assert np.max(np.abs(np.gradient(a, time))) <= 5.0 * 1.05

@@ -8,30 +8,35 @@ and, every control period:
 0. **Flown path** (once, :func:`rounded_route`): each inner corner becomes the arc tangent to both legs
    that passes ``corner_error_m`` inside the waypoint; the plan reads the ground along the path the
    vehicle can fly, and it keeps ``sqrt(a R)`` on the arc instead of nearly stopping at the waypoint.
-1. **Height plan** (fixed by the route, computed once): the wanted height ``r = ground + AGL``
-   smoothed over ``smoothing_m`` (a moving average: a kink of slope change ``D`` becomes a bend of
-   curvature ``D / smoothing_m``), lifted where needed above a smooth floor that never goes below the
-   DEM ground plus ``floor_fraction * AGL`` nor below the clearance envelope (the highest the ground
-   between DEM cells can be, see :mod:`~terrafollow.control.route_profile`).
-2. **Speed caps** (once): at every sample the horizontal speed at which the plan's climb or descent
-   stays within ``climb_fraction * max_v_ver_mps`` (``v <= v_up / slope``), its vertical acceleration
-   within ``accel_z_mps2`` (``h'' v^2 <= a_z``), the arc speeds, the lean-limited speed of the vehicle at
-   the planned altitude and the climb the plan flies there (:func:`top_speed_mps`: a climb adds thrust at
-   the same lean, a descent takes it), the final-waypoint speed, and zero a stand-off before the first
-   sample without valid terrain.
+1. **Height plan** (fixed by the route, computed once, :mod:`~terrafollow.control.height_plan`): the height
+   nearest the wanted ``r = ground + AGL`` over the flight's time that keeps the climb, vertical acceleration
+   and jerk limits (raised by ArduCopter's overspeed gain at the climb it flies) at the planned speed profile,
+   from a hover at the start, never below a floor: the DEM ground plus ``floor_fraction * AGL`` and the
+   clearance envelope (the highest the ground between DEM cells can be, see
+   :mod:`~terrafollow.control.route_profile`). A sparse QP (Clarabel). The speed profile it is planned at is
+   that of the wanted height smoothed over ``smoothing_m`` (a moving average, lifted above the floor).
+2. **Speed caps** (once): at every sample the horizontal speed at which the smoothed plan's and the ground's
+   climb or descent stays within ``climb_fraction * max_v_ver_mps`` (``v <= v_up / slope``), its vertical
+   acceleration within ``accel_z_mps2`` (``h'' v^2 <= a_z``), the arc speeds, the lean-limited speed of the
+   vehicle at the planned altitude and the climb the plan flies there (:func:`top_speed_mps`: a climb adds
+   thrust at the same lean, a descent takes it), the final-waypoint speed, and zero a stand-off before the first
+   sample without valid terrain. Speeding up or braking on a slope changes the climb by ``slope x acceleration``:
+   there the horizontal acceleration is cut to keep that within half of ``accel_z_mps2``.
 3. **Speed profile** (every period, over a horizon sized from the stopping distance from the
    highest cap): a backward pass (braking ``decel_hor_mps2``) and a forward pass (acceleration
    ``accel_hor_mps2``), the classic velocity planner, both as cumulative minima
    (``v_k^2 = min_j (cap_j^2 + 2 a |s_j - s_k|)``), so a period is array slicing and two
    ``minimum.accumulate``. The command is the planned speed where the vehicle will be
    ``speed_lead_s`` ahead (the autopilot's horizontal lag, :func:`horizontal_lag_s`; off the leg,
-   counted from its real distance to the target waypoint): the vehicle slows smoothly before a steep
-   stretch and accelerates back after it.
+   counted from its real distance to the target waypoint; speeding up, half of it, the square-root
+   controller's ``1 / gain``, and where a slope cuts the acceleration no more than that share of it above the
+   current speed): the vehicle slows smoothly before a steep stretch and accelerates back after it.
 4. **Tracking**: climb rate = feed-forward (the plan's slope ``ff_lead_s`` ahead times the current
-   ground speed) + ``kp`` x (planned height where the sensed altitude belongs, ``sensing_lag_s``
-   back, minus the sensed altitude), clamped to ``max_v_ver_mps``. Off the route by more than three
-   times the vehicle's position noise (after a corner) the plan is shifted by the ground under the
-   vehicle minus the route's (one DEM query in such periods; the paper's controller makes one every period).
+   ground speed: the plan's climb when the command takes effect, :func:`vertical_lead_s`) + ``kp`` x (planned
+   height where the sensed altitude belongs, ``sensing_lag_s`` back, minus the sensed altitude), clamped to
+   ``max_v_ver_mps``. Off the route by more than three times the vehicle's position noise (after a corner) the
+   plan is shifted by the ground under the vehicle minus the route's (one DEM query in such periods; the paper's
+   controller makes one every period).
 
 Waypoint sequencing and steering (leg following, final-waypoint speed) are the paper controller's, which
 this class extends, along the flown path; on an arc the command points where the path will point
@@ -89,7 +94,8 @@ class PreviewParams:
     period_s : control period, s.
     climb_fraction (N,) : share of ``max_v_ver_mps`` the plan may demand (the rest is feedback margin).
     accel_z_mps2 (N,) : vertical acceleration the plan may demand, m/s^2 (ArduCopter's WPNAV_ACCEL_Z is 1).
-    smoothing_m (N,) : width of the moving average of the wanted height, m: the preview length.
+    smoothing_m (N,) : width of the moving average of the wanted height whose climbs set the speed profile the
+        height plan is made for, m.
     floor_fraction (N,) : the plan stays above the DEM ground plus this share of the wanted AGL.
     dem_cell_m : DEM cell size for the clearance envelope, m (None: the DEM's own, 30 m if unknown).
     envelope_margin_m : the plan also stays this far above the clearance envelope, m.
@@ -606,7 +612,8 @@ class PreviewController(TerrainFollowingController):
         # controller of gain PSC_JERK_XY / WPNAV_ACCEL accelerates at gain x the speed error)
         eff = self._effective[self._cfg[:, None], idx[:, :2]]
         share = np.where(dist[:, 1] > dist[:, 0], (eff[:, 1] - eff[:, 0]) / np.maximum(dist[:, 1] - dist[:, 0], 1e-9), 1.0)
-        v_plan = np.minimum(v_plan, v_est + share * p.accel_hor_mps2 * 0.5 * self._speed_lead)
+        v_plan = np.where(share < 1.0, np.minimum(v_plan, v_est + share * p.accel_hor_mps2 * 0.5 * self._speed_lead),
+                          v_plan)
 
         # horizontal: the paper's steering direction at the planned speed
         cross, ue, un = self._cross_track(east, north)
