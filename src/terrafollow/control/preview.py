@@ -22,6 +22,8 @@ and, every control period:
    thrust at the same lean, a descent takes it), the final-waypoint speed, and zero a stand-off before the first
    sample without valid terrain. Speeding up or braking on a slope changes the climb by ``slope x acceleration``:
    there the horizontal acceleration is cut to keep that within half of ``accel_z_mps2``.
+   Optionally (``replan_tolerance_m``) the caps are lowered where the height plan stays off the wanted height
+   and the plan is re-solved once, within a flight-time budget.
 3. **Speed profile** (every period, over a horizon sized from the stopping distance from the
    highest cap): a backward pass (braking ``decel_hor_mps2``) and a forward pass (acceleration
    ``accel_hor_mps2``), the classic velocity planner, both as cumulative minima
@@ -78,6 +80,10 @@ _PER_VEHICLE = ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fractio
                 "floor_fraction", "kp", "ff_lead_s", "sensing_lag_s")
 _PLAN_KEYS = ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fraction", "accel_z_mps2", "smoothing_m",
               "floor_fraction")
+_REPLAN_SLOWDOWN = 0.85
+"""Re-planning lowers the speed cap where the plan is off the wanted height to this share of the planned speed."""
+_REPLAN_SPREAD_M = 15.0
+"""The slowed stretch extends this far either side of where the plan is off (the cause lies just before it), m."""
 DEFAULT_CELL_M = 30.0
 """DEM cell size assumed for the clearance envelope when neither the caller nor the parameters give one, m."""
 
@@ -116,6 +122,11 @@ class PreviewParams:
     acceptance_radius_m, steering, cross_track_gain_per_s, approach_accel_mps2, corner_error_m :
         waypoint sequencing and steering, as :class:`~terrafollow.control.ControllerParams` (the approach
         and corner budget is WPNAV_ACCEL, the braking the speed plan uses).
+    replan_tolerance_m : where the height plan is further than this from the wanted height (and not lifted there by
+        the floor), lower the speed caps to 0.85 x the planned speed over that stretch and 15 m either side, and
+        re-solve the plan once, m; None (default): no re-planning. Less error for more flight time.
+    replan_time_fraction : re-planning keeps the planned flight time within this share above the first plan's
+        (over it, it slows only for the larger deviations).
     """
 
     name: ClassVar[str] = "preview"
@@ -144,6 +155,8 @@ class PreviewParams:
     cross_track_gain_per_s: float = 0.2
     approach_accel_mps2: float = 2.5
     corner_error_m: float = 3.0
+    replan_tolerance_m: float | None = None
+    replan_time_fraction: float = 0.03
 
     def __post_init__(self) -> None:
         for name in _PER_VEHICLE:
@@ -167,6 +180,12 @@ class PreviewParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"preview controller {name} must be > 0, got {value!r}")
+        if self.replan_tolerance_m is not None and not (math.isfinite(self.replan_tolerance_m)
+                                                        and self.replan_tolerance_m > 0):
+            raise ConfigurationError(f"preview controller replan_tolerance_m must be > 0, got {self.replan_tolerance_m!r}")
+        if not (math.isfinite(self.replan_time_fraction) and self.replan_time_fraction >= 0):
+            raise ConfigurationError("preview controller replan_time_fraction must be >= 0, "
+                                     f"got {self.replan_time_fraction!r}")
         if self.speed_fraction > 1.2:
             raise ConfigurationError(f"preview controller speed_fraction must be <= 1.2, got {self.speed_fraction!r}")
         if self.dem_cell_m is not None and not (math.isfinite(self.dem_cell_m) and self.dem_cell_m >= 0):
@@ -484,11 +503,45 @@ class PreviewController(TerrainFollowingController):
         time = _arrival_s(d.distance_m, np.sqrt(accel_passes(cap ** 2, effective, p.accel_hor_mps2,
                                                                p.decel_hor_mps2, 0.0)))
         veh = self.vehicle
-        height = optimal_height_m(d.distance_m, ground + c["target_agl_m"], floor, time, v_climb,
-                                  c["accel_z_mps2"], float(veh.psc_jerk_z_mps3), speed_up_mps=veh.wpnav_speed_up_mps,
-                                  speed_dn_mps=veh.wpnav_speed_dn_mps)
+        wanted_raw = ground + c["target_agl_m"]
+
+        def solve(t: NDArray[np.float64]) -> NDArray[np.float64]:
+            return optimal_height_m(d.distance_m, wanted_raw, floor, t, v_climb, c["accel_z_mps2"],
+                                    float(veh.psc_jerk_z_mps3), speed_up_mps=veh.wpnav_speed_up_mps,
+                                    speed_dn_mps=veh.wpnav_speed_dn_mps)
+        height = solve(time)
+        if p.replan_tolerance_m is not None:  # slow where the plan cannot keep the wanted height, re-solve once
+            slower = self._replan_caps(height, wanted_raw, floor, cap, effective, time)
+            if slower is not None:
+                cap, time = slower
+                height = solve(time)
         slope = np.gradient(height, d.distance_m) if height.size > 1 else np.zeros(1)
         return height, slope, cap, floor, effective
+
+    def _replan_caps(self, height: NDArray[np.float64], wanted: NDArray[np.float64], floor: NDArray[np.float64],
+                     cap: NDArray[np.float64], effective: NDArray[np.float64],
+                     time: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Speed caps and arrival times (K,) slowed where ``height`` is more than ``replan_tolerance_m`` off ``wanted``
+        (not where the floor lifts it: no speed helps there), within the time budget; None if nothing is slowed.
+
+        Over the budget, the tolerance is raised 1.5x at a time: the budget goes to the largest deviations first."""
+        from scipy.ndimage import maximum_filter1d
+
+        p, d = self.preview, self.profile
+        budget_s = float(time[-1]) * (1.0 + p.replan_time_fraction) if math.isfinite(time[-1]) else math.inf
+        spread = 2 * max(1, int(round(_REPLAN_SPREAD_M / d.step_m))) + 1
+        off_m = np.where((height < wanted) | (height > floor + 1e-3), np.abs(height - wanted), 0.0)
+        speed = np.sqrt(accel_passes(cap ** 2, effective, p.accel_hor_mps2, p.decel_hor_mps2, 0.0))
+        tolerance = float(p.replan_tolerance_m)
+        while tolerance < float(np.max(off_m)):
+            off = maximum_filter1d((off_m > tolerance).astype(np.int8), size=spread, mode="nearest") > 0
+            trial = np.where(off, np.minimum(cap, _REPLAN_SLOWDOWN * np.maximum(speed, 1.0)), cap)
+            trial_time = _arrival_s(d.distance_m, np.sqrt(accel_passes(trial ** 2, effective, p.accel_hor_mps2,
+                                                                       p.decel_hor_mps2, 0.0)))
+            if trial_time[-1] <= budget_s:
+                return trial, trial_time
+            tolerance *= 1.5
+        return None
 
     def _speed_caps(self, height: NDArray[np.float64], c: dict[str, float]) -> NDArray[np.float64]:
         """The speed cap (K,) at each sample flying ``height``: climb, vertical acceleration, lean limit at that
