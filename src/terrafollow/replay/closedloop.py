@@ -97,8 +97,9 @@ def closed_loop(terrain, mission, params: ControllerParams, vehicle: VehiclePara
                             start_agl_m=float(flown.agl_m[k]),
                             start_velocity_mps=(float(flown.v_east_mps[k]), float(flown.v_north_mps[k]),
                                                 float(flown.v_up_mps[k])))
-    sim = _splice(flown, k, result.log(0))
-    lat = np.array([latency(t - float(flown.t_s[0])) for t in sim.t_s[k:]])
+    model = result.log(0)
+    lat = np.array([latency(t + t0) for t in model.t_s])
+    sim = _splice(flown, k, model)
     return ClosedLoop(recorded=flown, simulated=sim, recorded_metrics=flight_metrics(flown, target),
                       simulated_metrics=flight_metrics(sim, target), recorded_speed_mps=mean_ground_speed_mps(flown),
                       simulated_speed_mps=mean_ground_speed_mps(sim), latency_mean_s=float(lat.mean()))
