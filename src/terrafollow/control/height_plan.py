@@ -18,12 +18,15 @@ height itself; where it does not, the least-squares compromise the limits leave,
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from terrafollow.errors import TerrafollowError
+
+if TYPE_CHECKING:  # SciPy is loaded when a plan is built, not when the CLI starts (`--help`)
+    import scipy.sparse as sp
 
 _MIN_SPEED_MPS = 0.5
 """Below this planned speed a sample's time weight is capped (a stop would weigh it infinitely)."""
@@ -35,6 +38,8 @@ class HeightPlanError(TerrafollowError):
 
 def _differences(n: int, dt_s: float) -> tuple[sp.csr_matrix, sp.csr_matrix, sp.csr_matrix]:
     """Sparse operators on n samples ``dt_s`` apart: climb (n-1, n), acceleration (n-2, n), jerk (n-3, n)."""
+    import scipy.sparse as sp
+
     def band(coeffs: tuple[float, ...]) -> sp.csr_matrix:
         m = n - len(coeffs) + 1
         return sp.diags([np.full(m, c) for c in coeffs], list(range(len(coeffs))), shape=(m, n), format="csr")
@@ -62,6 +67,7 @@ def optimal_height_m(distance_m: NDArray[np.float64], wanted_m: NDArray[np.float
 
     Raises :class:`HeightPlanError` if Clarabel finds no solution (e.g. a floor no flyable profile clears).
     """
+    import scipy.sparse as sp
     from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
     from terrafollow.vehicle.shaping import MAX_DECEL_Z_MPS2, NUMPY_OPS, overspeed_gain
@@ -116,6 +122,7 @@ def _solve_box_qp(rows: sp.csc_matrix, lower: NDArray[np.float64], upper: NDArra
     """argmin |x|^2 subject to lower <= rows x <= upper (infinite bounds dropped, equal ones kept as equalities),
     by Clarabel's interior-point method (robust on these banded, badly scaled difference operators)."""
     import clarabel
+    import scipy.sparse as sp
 
     n = rows.shape[1]
     rows = sp.csr_matrix(rows)
