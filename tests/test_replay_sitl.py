@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from terrafollow.analysis.metrics import along_track_m
 from terrafollow.control import ControllerParams
 from terrafollow.mission import load_mission
 from terrafollow.replay import closed_loop, open_loop_drift, read_flight_log, read_record
@@ -106,7 +107,7 @@ def test_closed_loop_slope_flight_restarted_past_its_first_stop(restart_m):
         r = closed_loop(terrain, load_mission(shared_file(*mission)), params, SITL, flown, rec, restart_m=restart_m)
     real, sim = r.recorded_metrics, r.simulated_metrics
     for log in (flown, r.simulated):  # recorded: no stop there either
-        track = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(log.east_m), np.diff(log.north_m)))])
+        track = along_track_m(log.east_m, log.north_m)
         assert not log.horizontal_stop[(track > 300.0) & (track < 500.0)].any()
     assert sim.agl_error_std_m == pytest.approx(real.agl_error_std_m, rel=0.2)
     assert sim.agl_error_abs_p99_m == pytest.approx(real.agl_error_abs_p99_m, rel=0.2)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrafollow.analysis.metrics import FlightMetrics, flight_metrics
+from terrafollow.analysis.metrics import FlightMetrics, along_track_m, flight_metrics
 from terrafollow.control import ControllerParams
 from terrafollow.errors import TerrafollowError
 from terrafollow.replay.records import FlightRecord, RecordError
@@ -107,7 +107,7 @@ def closed_loop(terrain, mission, params: ControllerParams, vehicle: VehiclePara
 
 def _row_at_distance(flown: FlightLog, distance_m: float) -> int:
     """First row at least ``distance_m`` m along the recorded track (horizontal), or a RecordError."""
-    track = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(flown.east_m), np.diff(flown.north_m)))])
+    track = along_track_m(flown.east_m, flown.north_m)
     k = int(np.searchsorted(track, distance_m))
     if not 0 <= distance_m or k >= len(flown) - 1:
         raise RecordError(f"restart at {distance_m:g} m: the recorded mission leg is {track[-1]:.0f} m long")
