@@ -612,16 +612,19 @@ class PreviewController(TerrainFollowingController):
         s = self._cum[leg] + np.minimum(np.maximum(proj, 0.0), self._leg_len[leg])
         return np.where(self._complete, self._cum[-1], s)
 
-    def _at(self, table: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Linear interpolation of each vehicle's plan row ``table[cfg]`` at distances ``s`` (N,)."""
+    def _at(self, table: NDArray[np.float64], s: NDArray[np.float64],
+            rows: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
+        """Linear interpolation of each vehicle's plan row ``table[rows]`` (default: its parameter set's,
+        ``table[cfg]``) at distances ``s`` (N,)."""
         d = self.profile
+        rows = self._cfg if rows is None else rows
         last = d.distance_m.size - 1
         if last == 0:
-            return table[self._cfg, 0]
+            return table[rows, 0]
         x = np.minimum(np.maximum(s / d.step_m, 0.0), float(last))
         k = np.minimum(x.astype(np.int64), last - 1)
         w = np.minimum(np.maximum((s - d.distance_m[k]) / (d.distance_m[k + 1] - d.distance_m[k]), 0.0), 1.0)
-        return table[self._cfg, k] * (1.0 - w) + table[self._cfg, k + 1] * w
+        return table[rows, k] * (1.0 - w) + table[rows, k + 1] * w
 
     def step(self, obs: Observation) -> Command:
         """One control period: observation (arrays (N,)) -> command (arrays (N,))."""
@@ -672,9 +675,8 @@ class PreviewController(TerrainFollowingController):
         cross, ue, un = self._cross_track(east, north)
         v_e, v_n = self._horizontal(de, dn, dist_wp, cross, ue, un)
         if self._turn_lead > 0:  # on an arc, steer where the path will point when the autopilot has turned
-            cfg, self._cfg = self._cfg, np.zeros(self.n, np.int64)
-            turn = self._at(self._heading, s + v_est * self._turn_lead) - self._at(self._heading, s)
-            self._cfg = cfg
+            one = np.zeros(self.n, np.int64)  # one heading row, whatever the vehicle's parameter set
+            turn = self._at(self._heading, s + v_est * self._turn_lead, one) - self._at(self._heading, s, one)
             cos_t, sin_t = np.cos(turn), np.sin(turn)
             v_e, v_n = v_e * cos_t - v_n * sin_t, v_e * sin_t + v_n * cos_t
         norm = np.hypot(v_e, v_n)
