@@ -275,11 +275,15 @@ def test_height_plan_is_the_wanted_height_where_the_limits_allow_and_within_them
     assert np.max(np.abs(np.gradient(a, time))) <= 5.0 * 1.05
 
 
-def test_replanning_slows_where_the_plan_cannot_keep_the_wanted_height_within_its_time_budget():
+def test_the_plan_slows_where_the_terrain_is_hard_to_follow_and_keeps_closer_to_it_in_the_same_time(monkeypatch):
     """A V-shaped valley (30 % down, 30 % up) at the lean-limited ~10 m/s: the climb swings from -3 to +3 m/s at its
-    foot, which WPNAV_ACCEL_Z's 1 m/s^2 needs 6 s and ~60 m for, so the plan cuts the valley. With
-    ``replan_tolerance_m`` the vehicle slows there and the plan comes closer to the wanted height, at a planned
-    flight time within ``replan_time_fraction`` of the first plan's; on flat ground nothing changes."""
+    foot, which WPNAV_ACCEL_Z's 1 m/s^2 needs 6 s and ~60 m for, so a height planned at the speed caps' profile (the
+    QP fallback) cuts the valley by over a metre. Optimising speed with height, the plan slows at the foot and keeps
+    closer to the wanted height in no more time: it makes the time up where the ground is easy. Here that is only
+    the flat run-ups, at the lean limit already, so the gain is small (1.44 -> 1.21 m at most); on Mulhacén, where
+    the caps' profile slows for slopes it could fly faster, the plan's error falls from 0.114 to 0.066 m RMS."""
+    from terrafollow.control.preview import PreviewController
+
     def valley(east_m, north_m):
         e = np.asarray(east_m, float)
         h = 200.0 - 0.3 * np.clip(e - 500.0, 0.0, 150.0) + 0.3 * np.clip(e - 650.0, 0.0, 150.0)
@@ -292,18 +296,15 @@ def test_replanning_slows_where_the_plan_cannot_keep_the_wanted_height_within_it
         dt = np.diff(plan.time_s)
         return float(np.sqrt(np.sum(0.5 * (off[1:] ** 2 + off[:-1] ** 2) * dt) / np.sum(dt))), float(np.max(np.abs(off)))
 
-    first = PreviewParams(target_agl_m=AGL_M).build(route, valley, 1).plan()
-    replanned_params = PreviewParams(target_agl_m=AGL_M, replan_tolerance_m=0.3)
-    replanned = replanned_params.build(route, valley, 1).plan()
-    (rms0, max0), (rms1, max1) = deviation(first), deviation(replanned)
-    assert max0 > 1.0                      # the first plan cuts the valley by more than a metre
-    # a bend cut at the acceleration limit is cut by ~ v^2 / a: at 0.85 x the speed, 0.72 x as deep
-    assert max1 <= 1.05 * 0.85 ** 2 * max0 and rms1 < 0.8 * rms0, (rms0, rms1, max0, max1)
-    foot = np.abs(replanned.distance_m - 650.0) < 20.0
-    assert np.all(replanned.speed_mps[foot] < first.speed_mps[foot])
-    assert first.flight_time_s < replanned.flight_time_s <= first.flight_time_s * (1 + replanned_params.replan_time_fraction)
-    flat = ramp_ground(0.0, 0.0, 1.0)
-    np.testing.assert_array_equal(replanned_params.build(route, flat, 1).plan().speed_mps,
-                                  PreviewParams(target_agl_m=AGL_M).build(route, flat, 1).plan().speed_mps)
-    with pytest.raises(ConfigurationError, match="replan_tolerance_m"):
-        PreviewParams(replan_tolerance_m=0.0)
+    optimal = PreviewParams(target_agl_m=AGL_M).build(route, valley, 1)
+    monkeypatch.setattr(PreviewController, "_optimal_flight", lambda self, *args: None)
+    fallback = PreviewParams(target_agl_m=AGL_M).build(route, valley, 1)
+    assert optimal.plan_method == ("optimal",) and fallback.plan_method == ("qp",)
+    best, qp = optimal.plan(), fallback.plan()
+    (rms0, max0), (rms1, max1) = deviation(qp), deviation(best)
+    assert max0 > 1.0 and max1 < 0.9 * max0 and rms1 < 0.9 * rms0, (rms0, rms1, max0, max1)
+    foot = np.abs(best.distance_m - 650.0) < 20.0
+    assert np.all(best.speed_mps[foot] < qp.speed_mps[foot])
+    assert best.flight_time_s <= qp.flight_time_s * 1.01, (best.flight_time_s, qp.flight_time_s)
+    climb = np.gradient(best.height_m, best.time_s)
+    assert np.max(np.abs(climb)) <= 0.9 * 5.0 * 1.01   # climb_fraction of the 5 m/s clamp

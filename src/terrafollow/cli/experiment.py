@@ -156,14 +156,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_bound(args: argparse.Namespace) -> int:
-    from terrafollow.analysis.bound import BoundLimits, BoundProblem, pareto_front
+    from terrafollow.analysis.bound import BoundProblem, pareto_front
     from terrafollow.analysis.comparison import front_figure
     from terrafollow.control import Route
+    from terrafollow.control.optimal_flight import FlightLimits
     from terrafollow.geodesy import LocalFrame
 
     terrain, setup = open_flight(args)
     mission, agl, params, vehicle = setup.mission, setup.agl_m, setup.params, setup.vehicle
-    limits = BoundLimits.from_vehicle(vehicle, float(np.max(params.max_v_ver_mps)), float(np.max(params.max_v_hor_mps)))
+    limits = FlightLimits.from_vehicle(vehicle, float(np.max(params.max_v_ver_mps)), float(np.max(params.max_v_hor_mps)))
     with terrain:
         frame = LocalFrame(float(mission.lat_deg[0]), float(mission.lon_deg[0]))
         problem = BoundProblem.from_route(Route.from_mission(mission, frame), terrain.local_ground(frame), agl,

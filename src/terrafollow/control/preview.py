@@ -8,22 +8,25 @@ and, every control period:
 0. **Flown path** (once, :func:`rounded_route`): each inner corner becomes the arc tangent to both legs
    that passes ``corner_error_m`` inside the waypoint; the plan reads the ground along the path the
    vehicle can fly, and it keeps ``sqrt(a R)`` on the arc instead of nearly stopping at the waypoint.
-1. **Height plan** (fixed by the route, computed once, :mod:`~terrafollow.control.height_plan`): the height
-   nearest the wanted ``r = ground + AGL`` over the flight's time that keeps the climb, vertical acceleration
-   and jerk limits (raised by ArduCopter's overspeed gain at the climb it flies) at the planned speed profile,
-   from a hover at the start, never below a floor: the DEM ground plus ``floor_fraction * AGL`` and the
-   clearance envelope (the highest the ground between DEM cells can be, see
-   :mod:`~terrafollow.control.route_profile`). A sparse QP (Clarabel). The speed profile it is planned at is
-   that of the wanted height smoothed over ``smoothing_m`` (a moving average, lifted above the floor).
-2. **Speed caps** (once): at every sample the horizontal speed at which the smoothed plan's and the ground's
-   climb or descent stays within ``climb_fraction * max_v_ver_mps`` (``v <= v_up / slope``), its vertical
-   acceleration within ``accel_z_mps2`` (``h'' v^2 <= a_z``), the arc speeds, the lean-limited speed of the
-   vehicle at the planned altitude and the climb the plan flies there (:func:`top_speed_mps`: a climb adds
-   thrust at the same lean, a descent takes it), the final-waypoint speed, and zero a stand-off before the first
-   sample without valid terrain. Speeding up or braking on a slope changes the climb by ``slope x acceleration``:
-   there the horizontal acceleration is cut to keep that within half of ``accel_z_mps2``.
-   Optionally (``replan_tolerance_m``) the caps are lowered where the height plan stays off the wanted height
-   and the plan is re-solved once, within a flight-time budget.
+1. **Speed caps** (once): at every sample the horizontal speed at which the wanted height smoothed over
+   ``smoothing_m`` (a moving average, lifted above the floor) and the ground climb or descend within
+   ``climb_fraction * max_v_ver_mps`` (``v <= v_up / slope``), with vertical acceleration within ``accel_z_mps2``
+   (``h'' v^2 <= a_z``), the arc speeds, the lean-limited speed of the vehicle at the planned altitude and the
+   climb the plan flies there (:func:`top_speed_mps`: a climb adds thrust at the same lean, a descent takes it),
+   the final-waypoint speed, and zero a stand-off before the first sample without valid terrain. Speeding up or
+   braking on a slope changes the climb by ``slope x acceleration``: there the horizontal acceleration is cut to
+   keep that within half of ``accel_z_mps2``. The caps' own speed profile sets the plan's flight time.
+2. **Plan** (fixed by the route, computed once): height and speed optimised together
+   (:mod:`~terrafollow.control.optimal_flight`, IPOPT): the least time-weighted mean-square deviation from the
+   wanted ``ground + AGL`` within the speed caps, ``climb_fraction`` of the climb limit, the vertical acceleration
+   and jerk limits (raised by ArduCopter's overspeed gain at the climb it flies) and the horizontal acceleration,
+   from a hover at the start, in no more time than the caps' profile takes, and never below a floor: the DEM
+   ground plus ``floor_fraction * AGL`` and the clearance envelope (the highest the ground between DEM cells can
+   be, see :mod:`~terrafollow.control.route_profile`). It slows where the terrain is hard to follow and spends
+   less time where it is easy. Its speed becomes the caps. With terrain missing along the route (or no optimal
+   flight) the plan is the height alone at the caps' speed profile, which stops before the gap
+   (:mod:`~terrafollow.control.height_plan`, a sparse QP, Clarabel); ``plan_method`` says which. The control
+   period reads the plan's height and slope on a 1 m grid (``FINE_STEP_M``).
 3. **Speed profile** (every period, over a horizon sized from the stopping distance from the
    highest cap): a backward pass (braking ``decel_hor_mps2``) and a forward pass (acceleration
    ``accel_hor_mps2``), the classic velocity planner, both as cumulative minima
@@ -62,6 +65,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from terrafollow.control.height_plan import optimal_height_m
+from terrafollow.control.optimal_flight import FlightLimits, OptimalFlight, OptimalFlightError, optimal_flight
 from terrafollow.control.pd import PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S
 from terrafollow.control.route_profile import RouteProfile
 from terrafollow.control.terrain_following import (
@@ -80,10 +84,8 @@ _PER_VEHICLE = ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fractio
                 "floor_fraction", "kp", "ff_lead_s", "sensing_lag_s")
 _PLAN_KEYS = ("target_agl_m", "max_v_ver_mps", "max_v_hor_mps", "climb_fraction", "accel_z_mps2", "smoothing_m",
               "floor_fraction")
-_REPLAN_SLOWDOWN = 0.85
-"""Re-planning lowers the speed cap where the plan is off the wanted height to this share of the planned speed."""
-_REPLAN_SPREAD_M = 15.0
-"""The slowed stretch extends this far either side of where the plan is off (the cause lies just before it), m."""
+FINE_STEP_M = 1.0
+"""Spacing of the plan's tables the control period reads, m."""
 DEFAULT_CELL_M = 30.0
 """DEM cell size assumed for the clearance envelope when neither the caller nor the parameters give one, m."""
 
@@ -122,11 +124,6 @@ class PreviewParams:
     acceptance_radius_m, steering, cross_track_gain_per_s, approach_accel_mps2, corner_error_m :
         waypoint sequencing and steering, as :class:`~terrafollow.control.ControllerParams` (the approach
         and corner budget is WPNAV_ACCEL, the braking the speed plan uses).
-    replan_tolerance_m : where the height plan is further than this from the wanted height (and not lifted there by
-        the floor), lower the speed caps to 0.85 x the planned speed over that stretch and 15 m either side, and
-        re-solve the plan once, m; None (default): no re-planning. Less error for more flight time.
-    replan_time_fraction : re-planning keeps the planned flight time within this share above the first plan's
-        (over it, it slows only for the larger deviations).
     """
 
     name: ClassVar[str] = "preview"
@@ -155,8 +152,6 @@ class PreviewParams:
     cross_track_gain_per_s: float = 0.2
     approach_accel_mps2: float = 2.5
     corner_error_m: float = 3.0
-    replan_tolerance_m: float | None = None
-    replan_time_fraction: float = 0.03
 
     def __post_init__(self) -> None:
         for name in _PER_VEHICLE:
@@ -180,12 +175,6 @@ class PreviewParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigurationError(f"preview controller {name} must be > 0, got {value!r}")
-        if self.replan_tolerance_m is not None and not (math.isfinite(self.replan_tolerance_m)
-                                                        and self.replan_tolerance_m > 0):
-            raise ConfigurationError(f"preview controller replan_tolerance_m must be > 0, got {self.replan_tolerance_m!r}")
-        if not (math.isfinite(self.replan_time_fraction) and self.replan_time_fraction >= 0):
-            raise ConfigurationError("preview controller replan_time_fraction must be >= 0, "
-                                     f"got {self.replan_time_fraction!r}")
         if self.speed_fraction > 1.2:
             raise ConfigurationError(f"preview controller speed_fraction must be <= 1.2, got {self.speed_fraction!r}")
         if self.dem_cell_m is not None and not (math.isfinite(self.dem_cell_m) and self.dem_cell_m >= 0):
@@ -220,7 +209,8 @@ class RoutePlan:
 
     ``height_m`` planned altitude (DEM datum), ``speed_mps`` planned horizontal speed, ``time_s``
     planned time of arrival, ``clearance_m`` planned height above the clearance envelope,
-    ``cap_mps`` the speed cap before the acceleration passes, ``climb_mps`` the planned climb rate,
+    ``cap_mps`` the speed cap before the acceleration passes (the optimal flight's speed where the plan is
+    one), ``climb_mps`` the planned climb rate,
     ``floor_m`` the floor the plan keeps above (ground plus the floor share of the AGL, or the envelope).
     """
 
@@ -460,14 +450,21 @@ class PreviewController(TerrainFollowingController):
         keys = np.column_stack([per[k] for k in _PLAN_KEYS])
         unique, self._cfg = np.unique(keys, axis=0, return_inverse=True)
         self._cfg = self._cfg.reshape(-1)
-        plans = [self._plan_config(dict(zip(_PLAN_KEYS, row))) for row in unique]
-        self._height = np.stack([p[0] for p in plans])      # (C, K)
-        self._slope = np.stack([p[1] for p in plans])       # (C, K) dh/ds
-        self._cap = np.stack([p[2] for p in plans])         # (C, K) m/s
-        self._floor = np.stack([p[3] for p in plans])       # (C, K) raw floor: envelope + floor share of AGL
-        self._effective = np.stack([p[4] for p in plans])   # (C, K) distance at full horizontal acceleration, m
-        self._ground = _fill_invalid(self.profile.ground_m, self.profile.valid)[None, :].repeat(len(plans), axis=0)
         d = self.profile
+        # what the control period reads (plan height and slope, floor, ground, arc heading) on a 1 m grid: at the
+        # profile's 5 m the piecewise-linear height made the reference's climb jump every sample
+        self._fine_m = np.append(np.arange(0.0, d.distance_m[-1], FINE_STEP_M), d.distance_m[-1]) \
+            if d.distance_m[-1] > 0 else d.distance_m.copy()
+        plans = [self._plan_config(dict(zip(_PLAN_KEYS, row))) for row in unique]
+        self.plan_method = tuple(p[4] for p in plans)       # (C,) "optimal" or "qp", what each plan is
+        self._height = np.stack([p[0] for p in plans])      # (C, F) on the fine grid
+        self._slope = np.stack([np.gradient(h, self._fine_m) if h.size > 1 else np.zeros(1)
+                                for h in self._height])     # (C, F) dh/ds
+        self._cap = np.stack([p[1] for p in plans])         # (C, K) m/s, on the profile's samples
+        self._floor = np.stack([self._fine(p[2]) for p in plans])  # (C, F) raw floor: envelope + floor share of AGL
+        self._effective = np.stack([p[3] for p in plans])   # (C, K) distance at full horizontal acceleration, m
+        self._ground = self._fine(_fill_invalid(d.ground_m, d.valid))[None, :].repeat(len(plans), axis=0)
+        self._heading = self._fine(self._heading[0])[None, :] if self._heading.size else np.zeros((1, 0))
         v_top = float(np.max(self._cap)) if self._cap.size else 0.0
         reach = v_top * v_top / (2.0 * params.decel_hor_mps2) + v_top * (self._speed_lead + 2 * params.period_s)
         self.horizon_m = reach + 2.0 * d.step_m
@@ -476,7 +473,9 @@ class PreviewController(TerrainFollowingController):
         self._cum = d.waypoint_distance_m
 
     # ----------------------------------------------------------------------------------- planning
-    def _plan_config(self, c: dict[str, float]) -> tuple[NDArray[np.float64], ...]:
+    def _plan_config(self, c: dict[str, float]) -> tuple[Any, ...]:
+        """One parameter set's plan: height on the fine grid (F,), speed caps, floor and effective distance on the
+        profile's samples (K,), and which plan it is ("optimal" or "qp")."""
         from scipy.ndimage import maximum_filter1d
 
         p, d = self.preview, self.profile
@@ -499,49 +498,56 @@ class PreviewController(TerrainFollowingController):
         share = np.minimum(1.0, 0.5 * c["accel_z_mps2"] / (max(p.accel_hor_mps2, p.decel_hor_mps2)
                                                      * np.maximum(np.maximum(grade[1:], grade[:-1]), 1e-9)))
         effective = np.concatenate(([0.0], np.cumsum(share * np.diff(d.distance_m))))
-        # the optimal plan at the moving average's speed profile: the wanted height within the vertical limits
+        # the caps' own speed profile sets the flight time; within it height and speed are optimised together
         time = _arrival_s(d.distance_m, np.sqrt(accel_passes(cap ** 2, effective, p.accel_hor_mps2,
                                                                p.decel_hor_mps2, 0.0)))
+        flight = self._optimal_flight(c, ground, floor, cap, time) if d.valid.all() else None
+        if flight is not None:   # its speed profile is the plan's; the vehicle may start at the caps' speed
+            return self._fine_flight(flight), np.concatenate((cap[:1], flight.speed_mps[1:])), floor, effective, \
+                "optimal"
+        # terrain missing ahead (or no optimal flight): the QP's height at the caps' speed profile, which stops
+        # before the gap
         veh = self.vehicle
-        wanted_raw = ground + c["target_agl_m"]
+        height = optimal_height_m(d.distance_m, ground + c["target_agl_m"], floor, time, v_climb, c["accel_z_mps2"],
+                                  float(veh.psc_jerk_z_mps3), speed_up_mps=veh.wpnav_speed_up_mps,
+                                  speed_dn_mps=veh.wpnav_speed_dn_mps)
+        return self._fine(height), cap, floor, effective, "qp"
 
-        def solve(t: NDArray[np.float64]) -> NDArray[np.float64]:
-            return optimal_height_m(d.distance_m, wanted_raw, floor, t, v_climb, c["accel_z_mps2"],
-                                    float(veh.psc_jerk_z_mps3), speed_up_mps=veh.wpnav_speed_up_mps,
-                                    speed_dn_mps=veh.wpnav_speed_dn_mps)
-        height = solve(time)
-        if p.replan_tolerance_m is not None:  # slow where the plan cannot keep the wanted height, re-solve once
-            slower = self._replan_caps(height, wanted_raw, floor, cap, effective, time)
-            if slower is not None:
-                cap, time = slower
-                height = solve(time)
-        slope = np.gradient(height, d.distance_m) if height.size > 1 else np.zeros(1)
-        return height, slope, cap, floor, effective
+    def _optimal_flight(self, c: dict[str, float], ground: NDArray[np.float64], floor: NDArray[np.float64],
+                        cap: NDArray[np.float64], time: NDArray[np.float64]) -> OptimalFlight | None:
+        """Height and speed optimised together (:mod:`~terrafollow.control.optimal_flight`) within the speed caps,
+        the plan's share of the climb limit and the floor, in no more time than the caps' own speed profile takes
+        (``time`` (K,), s); None where IPOPT finds none (the QP plan at the caps' speed stands in)."""
+        p, d, veh = self.preview, self.profile, self.vehicle
+        if not math.isfinite(float(time[-1])) or d.distance_m.size < 3 or np.any(cap[1:] <= 0.05):
+            return None
+        v_climb = c["climb_fraction"] * c["max_v_ver_mps"]
+        limits = FlightLimits(v_up_mps=v_climb, v_down_mps=v_climb, accel_z_mps2=c["accel_z_mps2"],
+                              speed_up_mps=float(veh.wpnav_speed_up_mps), speed_dn_mps=float(veh.wpnav_speed_dn_mps),
+                              jerk_z_mps3=float(veh.psc_jerk_z_mps3),
+                              accel_hor_mps2=min(p.accel_hor_mps2, p.decel_hor_mps2), max_v_hor_mps=c["max_v_hor_mps"])
+        try:
+            return optimal_flight(d.distance_m, ground, self._mid_ground(), c["target_agl_m"], limits, cap,
+                                  floor_m=floor, time_budget_s=float(time[-1]) * (1.0 + 1e-6))
+        except OptimalFlightError:
+            return None
 
-    def _replan_caps(self, height: NDArray[np.float64], wanted: NDArray[np.float64], floor: NDArray[np.float64],
-                     cap: NDArray[np.float64], effective: NDArray[np.float64],
-                     time: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        """Speed caps and arrival times (K,) slowed where ``height`` is more than ``replan_tolerance_m`` off ``wanted``
-        (not where the floor lifts it: no speed helps there), within the time budget; None if nothing is slowed.
+    def _mid_ground(self) -> NDArray[np.float64]:
+        """The ground half-way between the profile's samples (K-1,), m (the optimal flight's Simpson rule)."""
+        d = self.profile
+        east, north = 0.5 * (d.east_m[1:] + d.east_m[:-1]), 0.5 * (d.north_m[1:] + d.north_m[:-1])
+        here, ok = self.ground(east, north)
+        here = np.asarray(here, float)
+        chord = 0.5 * (d.ground_m[1:] + d.ground_m[:-1])
+        return np.where(np.asarray(ok, bool) & np.isfinite(here), here, chord)
 
-        Over the budget, the tolerance is raised 1.5x at a time: the budget goes to the largest deviations first."""
-        from scipy.ndimage import maximum_filter1d
+    def _fine(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A profile array (K,) on the fine grid (F,), linear between the samples."""
+        return np.interp(self._fine_m, self.profile.distance_m, x)
 
-        p, d = self.preview, self.profile
-        budget_s = float(time[-1]) * (1.0 + p.replan_time_fraction) if math.isfinite(time[-1]) else math.inf
-        spread = 2 * max(1, int(round(_REPLAN_SPREAD_M / d.step_m))) + 1
-        off_m = np.where((height < wanted) | (height > floor + 1e-3), np.abs(height - wanted), 0.0)
-        speed = np.sqrt(accel_passes(cap ** 2, effective, p.accel_hor_mps2, p.decel_hor_mps2, 0.0))
-        tolerance = float(p.replan_tolerance_m)
-        while tolerance < float(np.max(off_m)):
-            off = maximum_filter1d((off_m > tolerance).astype(np.int8), size=spread, mode="nearest") > 0
-            trial = np.where(off, np.minimum(cap, _REPLAN_SLOWDOWN * np.maximum(speed, 1.0)), cap)
-            trial_time = _arrival_s(d.distance_m, np.sqrt(accel_passes(trial ** 2, effective, p.accel_hor_mps2,
-                                                                       p.decel_hor_mps2, 0.0)))
-            if trial_time[-1] <= budget_s:
-                return trial, trial_time
-            tolerance *= 1.5
-        return None
+    def _fine_flight(self, flight: OptimalFlight) -> NDArray[np.float64]:
+        """The optimal flight's altitude on the fine grid (F,), m: its cubic in time where it passes each point."""
+        return flight.height_at_time_m(flight.time_at_distance_s(self._fine_m))
 
     def _speed_caps(self, height: NDArray[np.float64], c: dict[str, float]) -> NDArray[np.float64]:
         """The speed cap (K,) at each sample flying ``height``: climb, vertical acceleration, lean limit at that
@@ -586,14 +592,15 @@ class PreviewController(TerrainFollowingController):
         speed = np.sqrt(v2)
         time = _arrival_s(d.distance_m, speed)
         # the climb rate in time along the plan (slope x speed at a sample overstates it where the speed changes)
-        climb = self._slope[c] * speed
+        height = np.interp(d.distance_m, self._fine_m, self._height[c])
+        climb = np.interp(d.distance_m, self._fine_m, self._slope[c]) * speed
         reached = np.flatnonzero(np.isfinite(time))
         if reached.size > 1:
             k = reached[-1] + 1
-            climb[:k] = np.gradient(self._height[c, :k], time[:k])
+            climb[:k] = np.gradient(height[:k], time[:k])
         return RoutePlan(distance_m=d.distance_m, ground_m=d.ground_m, envelope_m=d.envelope_m,
-                         height_m=self._height[c], speed_mps=speed, cap_mps=self._cap[c],
-                         climb_mps=climb, time_s=time, clearance_m=self._height[c] - d.envelope_m)
+                         height_m=height, speed_mps=speed, cap_mps=self._cap[c],
+                         climb_mps=climb, time_s=time, clearance_m=height - d.envelope_m)
 
     # ----------------------------------------------------------------------------------- control
     def reset(self) -> None:
@@ -614,16 +621,16 @@ class PreviewController(TerrainFollowingController):
 
     def _at(self, table: NDArray[np.float64], s: NDArray[np.float64],
             rows: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
-        """Linear interpolation of each vehicle's plan row ``table[rows]`` (default: its parameter set's,
+        """Linear interpolation of each vehicle's fine-grid row ``table[rows]`` (default: its parameter set's,
         ``table[cfg]``) at distances ``s`` (N,)."""
-        d = self.profile
+        grid = self._fine_m
         rows = self._cfg if rows is None else rows
-        last = d.distance_m.size - 1
+        last = grid.size - 1
         if last == 0:
             return table[rows, 0]
-        x = np.minimum(np.maximum(s / d.step_m, 0.0), float(last))
+        x = np.minimum(np.maximum(s / FINE_STEP_M, 0.0), float(last))
         k = np.minimum(x.astype(np.int64), last - 1)
-        w = np.minimum(np.maximum((s - d.distance_m[k]) / (d.distance_m[k + 1] - d.distance_m[k]), 0.0), 1.0)
+        w = np.minimum(np.maximum((s - grid[k]) / (grid[k + 1] - grid[k]), 0.0), 1.0)
         return table[rows, k] * (1.0 - w) + table[rows, k + 1] * w
 
     def step(self, obs: Observation) -> Command:

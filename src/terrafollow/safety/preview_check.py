@@ -43,6 +43,11 @@ if TYPE_CHECKING:
     from terrafollow.mission import Mission
 
 
+_METHOD = {"optimal": "height and speed optimised together (IPOPT)",
+           "qp": "height optimised at the speed caps' profile (QP; no optimal flight over the whole route)"}
+"""How each kind of preview plan is named in the report."""
+
+
 def _place(plan, k: int, frame: LocalFrame, ctrl) -> str:
     lat, lon = frame.to_geodetic(ctrl.profile.east_m[k], ctrl.profile.north_m[k])
     leg = int(ctrl.profile.leg[k])
@@ -89,6 +94,7 @@ def check_preview(terrain, mission: Mission, params: PreviewParams, vehicle: Veh
     k_min = int(np.argmin(np.where(d < d[-1] - 1e-6, plan.cap_mps, np.inf)))
     findings.append(Finding(
         Severity.INFO, "preview-plan",
+        f"{_METHOD[ctrl.plan_method[0]]}: "
         f"planned flight time {plan.flight_time_s:.0f} s over {d[-1]:.0f} m (mean {d[-1] / plan.flight_time_s:.1f} m/s, "
         f"top {top:.1f} m/s: lean-limited at ANGLE_MAX {vehicle.angle_max_deg:g} deg); the plan slows for the terrain on "
         f"{slow_m:.0f} m ({100 * slow_m / d[-1]:.1f} % of the route, {_stretches(slow)} stretch(es)), down to "
@@ -104,8 +110,8 @@ def check_preview(terrain, mission: Mission, params: PreviewParams, vehicle: Veh
     elif plan.cap_mps[k_min] < 2.0:
         findings.append(Finding(Severity.WARNING, "preview-slow",
                                 f"the terrain demands slowing to {plan.cap_mps[k_min]:.1f} m/s at "
-                                f"{_place(plan, k_min, frame, ctrl)} to keep the climb/descent within "
-                                f"{float(params.climb_fraction) * float(params.max_v_ver_mps):.1f} m/s",
+                                f"{_place(plan, k_min, frame, ctrl)} to follow it within the vertical limits "
+                                f"(climb/descent {float(params.climb_fraction) * float(params.max_v_ver_mps):.1f} m/s)",
                                 distance_m=float(d[k_min])))
     agl_plan = plan.height_m - plan.ground_m
     kc = int(np.argmin(plan.clearance_m))
