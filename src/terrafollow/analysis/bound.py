@@ -57,7 +57,7 @@ class BoundProblem:
 
     @classmethod
     def from_route(cls, route: Route, ground: GroundFunction, target_agl_m: float, *,
-                   vehicle: VehicleParams | None = None, limits: FlightLimits | None = None, step_m: float = 5.0,
+                   vehicle: VehicleParams | None = None, limits: FlightLimits | None = None, step_m: float = FINE_STEP_M,
                    corners: ControllerParams | None = None) -> BoundProblem:
         """Sample ``route`` over ``ground``; speed caps from the vehicle's lean limit at ground + AGL and the
         corner rule of ``corners`` (default: the controllers' default corner rule, final waypoint free)."""

@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from terrafollow.analysis.bound import BoundError, BoundProblem, BoundSolution, solve_bound, trajectory_error_m
+from terrafollow.analysis.bound import (FINE_STEP_M, BoundError, BoundProblem, BoundSolution, solve_bound,
+                                        trajectory_error_m)
 from terrafollow.analysis.metrics import along_track_m, flight_metrics
 from terrafollow.control import ControllerSpec, Route
 from terrafollow.sim.simulator import simulate
@@ -103,7 +104,7 @@ class Comparison:
 
 def compare_controllers(terrain: Terrain, mission: Mission, controllers: Mapping[str, ControllerSpec],
                         vehicle: VehicleParams | None = None, *, bound_at: str | None = None, seed: int = 0,
-                        bound_step_m: float = 5.0, name: str | None = None) -> Comparison:
+                        bound_step_m: float = FINE_STEP_M, name: str | None = None) -> Comparison:
     """Fly every controller of ``controllers`` (label -> parameters) and solve the bound at the flight time
     of ``bound_at`` (default: the last controller); all with the same vehicle and sensor seed."""
     from terrafollow.geodesy import LocalFrame

@@ -70,7 +70,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = kinds.add_parser("bound", help="Pareto front of AGL error vs flight time under the vehicle's limits")
     add_flight_arguments(q)
     q.add_argument("--points", type=int, default=6, help="points on the front (%(default)s)")
-    q.add_argument("--step-m", type=float, default=5.0, metavar="M", help="distance between samples, m (%(default)s)")
+    q.add_argument("--step-m", type=float, default=1.0, metavar="M",
+                   help="distance between samples, m (%(default)s: the DEM between them is measured, not optimised)")
     q.add_argument("--out", type=Path, default=Path("out/experiment-bound"), help="output folder (%(default)s)")
     q.set_defaults(func=run_bound)
 
@@ -89,7 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="preview controller parameters (`tune auto --controller preview --out`'s autotune.json)")
     q.add_argument("--vehicle", metavar="NAME|V.json", help="vehicle profile name or JSON (from `tune identify --out`)")
     q.add_argument("--seed", type=int, default=0, help="sensor-noise seed (%(default)s)")
-    q.add_argument("--bound-step", type=float, default=5.0, metavar="M", help="bound sample spacing, m (%(default)s)")
+    q.add_argument("--bound-step", type=float, default=1.0, metavar="M", help="bound sample spacing, m (%(default)s)")
     q.add_argument("--no-figures", action="store_true", help="skip the per-mission figures")
     q.add_argument("--out", type=Path, default=Path("out/experiment-controllers"), help="output folder (%(default)s)")
     q.set_defaults(func=run_controllers)
