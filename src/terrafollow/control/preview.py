@@ -609,7 +609,12 @@ class PreviewController(TerrainFollowingController):
             return np.zeros(self.n)
         leg = np.minimum(np.maximum(self._target - 1, 0), legs - 1)
         proj = (east - self._wp_e[leg]) * self._unit_e[leg] + (north - self._wp_n[leg]) * self._unit_n[leg]
-        s = self._cum[leg] + np.minimum(np.maximum(proj, 0.0), self._leg_len[leg])
+        # entering the target's acceptance radius moves the target on while the vehicle is still short of the new
+        # leg, by up to that radius: it stands on the leg before (clamping at the leg start held s at the waypoint
+        # until it passed it, on a corner's ~2 m chords for most of each chord)
+        before = np.where(leg > 0, np.minimum(self._leg_len[np.maximum(leg - 1, 0)], self.params.acceptance_radius_m),
+                          0.0)
+        s = self._cum[leg] + np.minimum(np.maximum(proj, -before), self._leg_len[leg])
         return np.where(self._complete, self._cum[-1], s)
 
     def _at(self, table: NDArray[np.float64], s: NDArray[np.float64],
