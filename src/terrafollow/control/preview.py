@@ -84,6 +84,11 @@ _REPLAN_SLOWDOWN = 0.85
 """Re-planning lowers the speed cap where the plan is off the wanted height to this share of the planned speed."""
 _REPLAN_SPREAD_M = 15.0
 """The slowed stretch extends this far either side of where the plan is off (the cause lies just before it), m."""
+LEAN_COMMAND_MARGIN = 0.01
+"""The speed command stays within this share above the lean-limited speed at the climb the vehicle is about to fly.
+At the lean limit ArduCopter's speed follows the thrust (more on a climb, less on a descent): the ground speed, and
+with it the climb the plan asks, then wanders with the vertical command; a command a share above the limit saturates
+the lean. 1 % keeps the square-root controller's approach to it quick (it nears a command only asymptotically)."""
 DEFAULT_CELL_M = 30.0
 """DEM cell size assumed for the clearance envelope when neither the caller nor the parameters give one, m."""
 
@@ -282,14 +287,16 @@ def top_speed_mps(vehicle: Any, alt_amsl_m: ArrayLike, climb_mps: ArrayLike) -> 
     descending), bilinear in the vehicle model's steady state (``vehicle.aero.climbing_top_speed_mps``): a
     climb adds thrust at the same lean, so more speed (on the SITL model 10.2 m/s level, 12.2 climbing at 4.5 m/s,
     7.6 descending at 5 at 300 m)."""
-    from scipy.interpolate import RegularGridInterpolator
-
     table = _top_speed_table(vehicle)
-    alt = np.clip(np.asarray(alt_amsl_m, float), _TOP_ALT_M[0], _TOP_ALT_M[-1])
-    climb = np.clip(np.asarray(climb_mps, float), _TOP_CLIMB_MPS[0], _TOP_CLIMB_MPS[-1])
-    alt, climb = np.broadcast_arrays(alt, climb)
-    return RegularGridInterpolator((_TOP_ALT_M, _TOP_CLIMB_MPS), table)(np.column_stack([alt.ravel(), climb.ravel()])
-                                                                       ).reshape(alt.shape)
+    alt, climb = np.broadcast_arrays(np.asarray(alt_amsl_m, float), np.asarray(climb_mps, float))
+    # bilinear on the regular grid, by hand: the controller asks it every period (a scipy interpolator costs ~50 us)
+    x = (np.clip(alt, _TOP_ALT_M[0], _TOP_ALT_M[-1]) - _TOP_ALT_M[0]) / (_TOP_ALT_M[1] - _TOP_ALT_M[0])
+    y = (np.clip(climb, _TOP_CLIMB_MPS[0], _TOP_CLIMB_MPS[-1]) - _TOP_CLIMB_MPS[0]) / (_TOP_CLIMB_MPS[1] - _TOP_CLIMB_MPS[0])
+    i = np.minimum(x.astype(np.int64), _TOP_ALT_M.size - 2)
+    j = np.minimum(y.astype(np.int64), _TOP_CLIMB_MPS.size - 2)
+    fx, fy = x - i, y - j
+    return ((table[i, j] * (1.0 - fy) + table[i, j + 1] * fy) * (1.0 - fx)
+            + (table[i + 1, j] * (1.0 - fy) + table[i + 1, j + 1] * fy) * fx)
 
 
 def horizontal_lag_s(vehicle: Any) -> float:
@@ -685,7 +692,11 @@ class PreviewController(TerrainFollowingController):
             cos_t, sin_t = np.cos(turn), np.sin(turn)
             v_e, v_n = v_e * cos_t - v_n * sin_t, v_e * sin_t + v_n * cos_t
         norm = np.hypot(v_e, v_n)
-        speed = np.minimum(v_plan, norm)
+        # no faster than the lean allows at the climb the plan asks where the command takes effect (the vertical
+        # feed-forward's): a saturated lean couples the ground speed to the vertical command
+        climb_ahead = self._at(self._slope, s + v_est * self._ff_lead) * v_est
+        lean = top_speed_mps(self.vehicle, np.where(np.isfinite(alt), alt, self._at(self._height, s)), climb_ahead)
+        speed = np.minimum(np.minimum(v_plan, (1.0 + LEAN_COMMAND_MARGIN) * lean), norm)
         ahead_valid = d.valid[idx].all(axis=1)
         valid_here = d.valid[np.minimum(np.rint(s / d.step_m).astype(np.int64), k_last)] & np.isfinite(alt)
         move = ~self._complete & valid_here
@@ -706,9 +717,8 @@ class PreviewController(TerrainFollowingController):
             offset = np.where(ok, here_m - self._at(self._ground, s), 0.0) * weight
         reference = self._at(self._height, s) + offset
         behind = self._at(self._height, s - v_est * self._lag) + offset
-        slope_ahead = self._at(self._slope, s + v_est * self._ff_lead)
         feedback_error = behind - alt
-        v_up = slope_ahead * v_est + self._kp * np.where(np.isfinite(feedback_error), feedback_error, 0.0)
+        v_up = climb_ahead + self._kp * np.where(np.isfinite(feedback_error), feedback_error, 0.0)
         v_up = np.minimum(np.maximum(v_up, -self._vmax_ver_n), self._vmax_ver_n)
         no_descent = ~ahead_valid | ~valid_here | (alt < self._at(self._floor, s) + offset)
         v_up = np.where(no_descent, np.maximum(v_up, 0.0), v_up)
