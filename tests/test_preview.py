@@ -337,3 +337,50 @@ def test_the_reference_moves_on_with_the_vehicle_through_a_corner_arc():
         off.append(cmd.reference_m[0] - want)
     slope = np.gradient(plan.height_m, plan.distance_m)
     assert np.max(np.abs(off)) <= 0.1 * np.max(np.abs(slope))
+
+
+def test_at_the_lean_limit_the_speed_command_keeps_to_the_lean_limited_speed(monkeypatch):
+    """Over hills (6 m, 200 m wavelength: climbs of +-1.8 m/s at 10 m/s) the plan's speed is the lean-limited one, which
+    the climb moves by ~0.5 m/s per m/s (a climb adds thrust at the same lean). Commanding 5 % above it (the plan's
+    speed_fraction) saturates the lean: the ground speed then follows the thrust, the climb the plan asks (slope x
+    speed) wanders with the vertical command, and the vehicle tracks the plan worse. Within 1 % of it
+    (LEAN_COMMAND_MARGIN) the autopilot flies the speed it is sent: the vehicle still flies at the lean-limited speed
+    (median within 0.5 %), in the same flight time (one control period), and its error from the plan halves
+    (SITL vehicle: 0.063 -> 0.030 m RMS)."""
+    import terrafollow.control.preview as preview
+    from terrafollow.vehicle import vehicle_profile
+
+    vehicle = vehicle_profile("arducopter-sitl")
+    params = PreviewParams(target_agl_m=AGL_M, step_m=1.0)
+    route = Route(np.array([[0.0, 0.0], [1500.0, 0.0]]))
+
+    def ground(east_m, north_m):
+        e = np.asarray(east_m, float)
+        h = 300.0 + 6.0 * np.sin(2 * np.pi * e / 200.0) * (e > 100.0)
+        return h, np.ones(h.shape, bool)
+
+    def fly(margin: float):
+        monkeypatch.setattr(preview, "LEAN_COMMAND_MARGIN", margin)
+        ctrl = params.build(route, ground, 1, vehicle=vehicle)
+        veh = Multicopter(vehicle, np.array([[0.0, 0.0, 300.0 + AGL_M]]))
+        rows = []
+        for k in range(2000):
+            p, v = veh.position_m, veh.velocity_mps
+            cmd = ctrl.step(Observation(p[:, 0], p[:, 1], p[:, 2]))
+            rows.append((k * params.period_s, p[0, 0], p[0, 2], cmd.reference_m[0], np.hypot(*v[0, :2]), v[0, 2]))
+            if cmd.complete[0]:
+                break
+            veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]))
+            veh.advance(params.period_s)
+        r = np.array(rows)
+        hills = (r[:, 1] > 200.0) & (r[:, 1] < 1300.0)
+        error = r[hills, 2] - r[hills, 3]
+        speed_share = r[hills, 4] / preview.top_speed_mps(vehicle, r[hills, 2], r[hills, 5])
+        return r[-1, 0], float(np.sqrt(np.mean(error ** 2))), float(np.median(speed_share))
+
+    margin = preview.LEAN_COMMAND_MARGIN
+    time_sat, rms_sat, _ = fly(0.05)
+    time_s, rms, speed_share = fly(margin)
+    assert speed_share > 0.995
+    assert time_s <= time_sat + params.period_s
+    assert rms < 0.6 * rms_sat
