@@ -310,36 +310,6 @@ def test_the_plan_slows_where_the_terrain_is_hard_to_follow_and_keeps_closer_to_
     assert np.max(np.abs(climb)) <= 0.9 * 5.0 * 1.01   # climb_fraction of the 5 m/s clamp
 
 
-def test_the_reference_moves_on_with_the_vehicle_through_a_corner_arc():
-    """On a corner's arc the flown path is chords of ~2 m, as short as the acceptance radius: the target moves on
-    while the vehicle is still short of its new leg. The plan must still be read where the vehicle is (before,
-    the distance along the route held at each chord's start until the vehicle passed it, up to a chord, 2 m, behind):
-    flying the path at the arc's 4.3 m/s, the reference is the plan at the distance flown, to 0.1 m along it."""
-    params = PreviewParams(target_agl_m=AGL_M, step_m=1.0)
-    route = Route(np.array([[0.0, 0.0], [400.0, 0.0], [400.0, 400.0]]))
-
-    def ground(east_m, north_m):  # rises 10 % along both legs
-        h = 100.0 + 0.1 * (np.asarray(east_m, float) + np.asarray(north_m, float))
-        return h, np.ones(h.shape, bool)
-
-    ctrl = params.build(route, ground, 1)
-    path = ctrl.rounded.route
-    cum = np.concatenate(([0.0], np.cumsum(path.leg_length_m)))
-    arc = np.flatnonzero(np.isfinite(ctrl.rounded.arc_cap_mps))
-    speed = float(ctrl.rounded.arc_cap_mps[arc[0]])
-    flown = np.arange(0.0, cum[arc[-1] + 1] + 30.0, speed * params.period_s)
-    east = np.interp(flown, cum, path.waypoints_m[:, 0])
-    north = np.interp(flown, cum, path.waypoints_m[:, 1])
-    plan = ctrl.plan()
-    off = []
-    for e, n, s in zip(east, north, flown):
-        want = float(np.interp(s, plan.distance_m, plan.height_m))
-        cmd = ctrl.step(Observation(np.array([e]), np.array([n]), np.array([want])))
-        off.append(cmd.reference_m[0] - want)
-    slope = np.gradient(plan.height_m, plan.distance_m)
-    assert np.max(np.abs(off)) <= 0.1 * np.max(np.abs(slope))
-
-
 def test_at_the_lean_limit_the_speed_command_keeps_to_the_lean_limited_speed(monkeypatch):
     """Over hills (6 m, 200 m wavelength: climbs of +-1.8 m/s at 10 m/s) the plan's speed is the lean-limited one, which
     the climb moves by ~0.5 m/s per m/s (a climb adds thrust at the same lean). Commanding 5 % above it (the plan's

@@ -623,12 +623,7 @@ class PreviewController(TerrainFollowingController):
             return np.zeros(self.n)
         leg = np.minimum(np.maximum(self._target - 1, 0), legs - 1)
         proj = (east - self._wp_e[leg]) * self._unit_e[leg] + (north - self._wp_n[leg]) * self._unit_n[leg]
-        # entering the target's acceptance radius moves the target on while the vehicle is still short of the new
-        # leg, by up to that radius: it stands on the leg before (clamping at the leg start held s at the waypoint
-        # until it passed it, on a corner's ~2 m chords for most of each chord)
-        before = np.where(leg > 0, np.minimum(self._leg_len[np.maximum(leg - 1, 0)], self.params.acceptance_radius_m),
-                          0.0)
-        s = self._cum[leg] + np.minimum(np.maximum(proj, -before), self._leg_len[leg])
+        s = self._cum[leg] + np.minimum(np.maximum(proj, 0.0), self._leg_len[leg])
         return np.where(self._complete, self._cum[-1], s)
 
     def _at(self, table: NDArray[np.float64], s: NDArray[np.float64],
@@ -652,24 +647,21 @@ class PreviewController(TerrainFollowingController):
         east, north, alt = (self._vector(v) for v in (obs.east_m, obs.north_m, obs.alt_m))
         self._advance_waypoints(east, north)
         s = self._along(east, north)
-        # the horizontal plan counts a vehicle in a waypoint's acceptance radius on the leg after it (it speeds up
-        # for that leg); the height plan is read where the vehicle is (``_along``)
-        s_h = np.maximum(s, self._cum[np.maximum(self._target - 1, 0)])
         if self._s_prev is None:
             v_est = np.zeros(self.n)
         else:
             pred = self._v_est + np.minimum(np.maximum(self._v_cmd - self._v_est, -p.decel_hor_mps2 * period),
                                             p.accel_hor_mps2 * period)
-            measured = (s_h - self._s_prev) / period
+            measured = (s - self._s_prev) / period
             v_est = np.maximum(pred + self._SPEED_BLEND * (measured - pred), 0.0)
-        self._s_prev, self._v_est = s_h, v_est
+        self._s_prev, self._v_est = s, v_est
 
         # speed profile over the horizon: backward and forward passes from the current speed, from where the
         # vehicle is along the route or, off the leg, as far before the target waypoint as it really is
         t = self._target
         de, dn = self._wp_e[t] - east, self._wp_n[t] - north
         dist_wp = np.hypot(de, dn)
-        s_speed = np.maximum(np.minimum(s_h, self._cum[t] - dist_wp), 0.0)
+        s_speed = np.maximum(np.minimum(s, self._cum[t] - dist_wp), 0.0)
         k_last = d.distance_m.size - 1
         idx = np.minimum((s_speed // d.step_m).astype(np.int64)[:, None] + self._offsets, k_last)     # (N, H)
         dist = d.distance_m[idx]
@@ -698,7 +690,7 @@ class PreviewController(TerrainFollowingController):
         v_e, v_n = self._horizontal(de, dn, dist_wp, cross, ue, un)
         if self._turn_lead > 0:  # on an arc, steer where the path will point when the autopilot has turned
             one = np.zeros(self.n, np.int64)  # one heading row, whatever the vehicle's parameter set
-            turn = self._at(self._heading, s_h + v_est * self._turn_lead, one) - self._at(self._heading, s_h, one)
+            turn = self._at(self._heading, s + v_est * self._turn_lead, one) - self._at(self._heading, s, one)
             cos_t, sin_t = np.cos(turn), np.sin(turn)
             v_e, v_n = v_e * cos_t - v_n * sin_t, v_e * sin_t + v_n * cos_t
         norm = np.hypot(v_e, v_n)
