@@ -35,7 +35,8 @@ and, every control period:
    ``speed_lead_s`` ahead (the autopilot's horizontal lag, :func:`horizontal_lag_s`; off the leg,
    counted from its real distance to the target waypoint; speeding up, half of it, the square-root
    controller's ``1 / gain``, and where a slope cuts the acceleration no more than that share of it above the
-   current speed): the vehicle slows smoothly before a steep stretch and accelerates back after it.
+   current speed), and never more than ``LEAN_COMMAND_MARGIN`` above the lean-limited speed at the climb the
+   feed-forward asks: the vehicle slows smoothly before a steep stretch and accelerates back after it.
 4. **Tracking**: climb rate = feed-forward (the plan's slope ``ff_lead_s`` ahead times the current
    ground speed: the plan's climb when the command takes effect, :func:`vertical_lead_s`) + ``kp`` x (planned
    height where the sensed altitude belongs, ``sensing_lag_s`` back, minus the sensed altitude), clamped to
