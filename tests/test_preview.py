@@ -65,7 +65,8 @@ def test_plan_keeps_the_climb_within_its_limit_by_slowing_on_a_steep_ramp():
     assert np.max(plan.speed_mps[flat]) > 9.5  # full speed away from the ramp
     # complete on entering the acceptance radius, braking at the planned rate
     assert np.isfinite(plan.flight_time_s)
-    assert plan.speed_mps[-1] == pytest.approx(np.sqrt(2 * params.decel_hor_mps2 * params.acceptance_radius_m))
+    # (to the optimiser's tolerance: its speed is the plan's)
+    assert plan.speed_mps[-1] == pytest.approx(np.sqrt(2 * params.decel_hor_mps2 * params.acceptance_radius_m), rel=1e-4)
 
 
 def test_the_speed_cap_is_the_top_speed_at_the_climb_the_plan_flies():

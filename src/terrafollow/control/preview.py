@@ -147,7 +147,7 @@ class PreviewParams:
     accel_hor_mps2: float = 2.5
     decel_hor_mps2: float = 2.5
     speed_fraction: float = 1.05
-    step_m: float = 5.0
+    step_m: float = 2.5
     kp: ArrayLike = 1.0
     ff_lead_s: ArrayLike | None = None
     sensing_lag_s: ArrayLike | None = None
