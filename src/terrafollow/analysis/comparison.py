@@ -32,6 +32,9 @@ if TYPE_CHECKING:
 BOUND = "bound"
 ROW_FIELDS = ("agl_error_mean_m", "agl_error_std_m", "agl_error_rms_m", "agl_error_abs_p99_m", "agl_error_abs_max_m",
               "min_agl_m", "time_below_half_agl_s", "flight_time_s", "energy_wh", "vertical_distance_m")
+_FORMAT = {"agl_error_mean_m": ".3f", "agl_error_std_m": ".3f", "agl_error_rms_m": ".3f", "agl_error_abs_p99_m": ".2f",
+           "agl_error_abs_max_m": ".2f", "min_agl_m": ".2f", "energy_wh": ".0f", "vertical_distance_m": ".0f"}
+"""Table precision of each field (the rest to 0.1): AGL errors to the millimetre, the bound's are millimetres."""
 
 
 @dataclass(frozen=True)
@@ -135,9 +138,7 @@ def comparison_markdown(comparisons: tuple[Comparison, ...]) -> str:
             label = f.label + ("" if f.completed else " (NOT completed)")
             if f.label == BOUND:
                 label = f"bound at {c.bound_at}'s time"
-            cells = ["—" if math.isnan(f.figures[k]) else f"{f.figures[k]:.2f}" if k.endswith("_m") and "distance" not in k
-                     else f"{f.figures[k]:.0f}" if k in ("flight_time_s", "vertical_distance_m", "energy_wh")
-                     else f"{f.figures[k]:.1f}" for k in ROW_FIELDS]
+            cells = ["—" if math.isnan(f.figures[k]) else f"{f.figures[k]:{_FORMAT.get(k, '.1f')}}" for k in ROW_FIELDS]
             lines.append(f"| {c.mission} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

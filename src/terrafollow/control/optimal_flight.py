@@ -80,7 +80,8 @@ class FlightLimits:
 
 @dataclass(frozen=True)
 class OptimalFlight:
-    """A flight along the route: arrays (K,) over its distance samples (m, s, m/s, m/s^2)."""
+    """A flight along the route: arrays (K,) over its distance samples (m, s, m/s, m/s^2); ``converged`` False
+    where IPOPT stopped at its iteration limit (the last iterate, which may break a limit slightly)."""
 
     distance_m: NDArray[np.float64]
     time_s: NDArray[np.float64]
@@ -88,6 +89,7 @@ class OptimalFlight:
     climb_mps: NDArray[np.float64]
     speed_mps: NDArray[np.float64]
     accel_up_mps2: NDArray[np.float64]
+    converged: bool
 
     def time_at_distance_s(self, distance_m: NDArray[np.float64]) -> NDArray[np.float64]:
         """When the flight passes ``distance_m`` (s): constant horizontal acceleration within each interval, so
@@ -189,18 +191,20 @@ def optimal_flight(distance_m: NDArray[np.float64], ground_m: NDArray[np.float64
     _initial_guess(opti, s, wanted, guess, lim, warm, e, w, a, v, total)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": max_iter, "tol": 1e-7,
                                                  "acceptable_tol": 1e-4, "sb": "yes"})
+    converged = True
     try:
         sol = opti.solve()
         get = sol.value
     except RuntimeError as exc:
-        stats = opti.stats()
-        if stats.get("return_status") not in ("Maximum_Iterations_Exceeded", "Solved_To_Acceptable_Level"):
-            raise OptimalFlightError(f"IPOPT found no optimal flight ({stats.get('return_status', exc)})") from None
-        get = opti.debug.value
+        status = opti.stats().get("return_status")
+        if status not in ("Maximum_Iterations_Exceeded", "Solved_To_Acceptable_Level"):
+            raise OptimalFlightError(f"IPOPT found no optimal flight ({status or exc})") from None
+        get, converged = opti.debug.value, status == "Solved_To_Acceptable_Level"
     ev, wv, av, vv = (np.asarray(get(x), float).reshape(-1) for x in (e, w, a, v))
     dtv = 2.0 * ds / np.maximum(vv[1:] + vv[:-1], 1e-9)
     t = np.concatenate(([0.0], np.cumsum(dtv)))
-    return OptimalFlight(distance_m=s, time_s=t, height_m=wanted + ev, climb_mps=wv, speed_mps=vv, accel_up_mps2=av)
+    return OptimalFlight(distance_m=s, time_s=t, height_m=wanted + ev, climb_mps=wv, speed_mps=vv, accel_up_mps2=av,
+                         converged=converged)
 
 
 def _initial_guess(opti, s, wanted, cap, lim: FlightLimits, warm: OptimalFlight | None, e, w, a, v, total) -> None:

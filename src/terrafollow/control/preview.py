@@ -459,8 +459,8 @@ class PreviewController(TerrainFollowingController):
         unique, self._cfg = np.unique(keys, axis=0, return_inverse=True)
         self._cfg = self._cfg.reshape(-1)
         d = self.profile
-        # what the control period reads (plan height and slope, floor, ground, arc heading) on a 1 m grid: at the
-        # profile's 5 m the piecewise-linear height made the reference's climb jump every sample
+        # what the control period reads (plan height and slope, floor, ground, arc heading) on a 1 m grid: on the
+        # profile's samples the piecewise-linear height made the reference's climb jump at every one
         self._fine_m = np.append(np.arange(0.0, d.distance_m[-1], FINE_STEP_M), d.distance_m[-1]) \
             if d.distance_m[-1] > 0 else d.distance_m.copy()
         plans = [self._plan_config(dict(zip(_PLAN_KEYS, row))) for row in unique]
@@ -525,7 +525,8 @@ class PreviewController(TerrainFollowingController):
                         cap: NDArray[np.float64], time: NDArray[np.float64]) -> OptimalFlight | None:
         """Height and speed optimised together (:mod:`~terrafollow.control.optimal_flight`) within the speed caps,
         the plan's share of the climb limit and the floor, in no more time than the caps' own speed profile takes
-        (``time`` (K,), s); None where IPOPT finds none (the QP plan at the caps' speed stands in)."""
+        (``time`` (K,), s); None where IPOPT finds none or stops at its iteration limit (the QP plan at the caps'
+        speed stands in)."""
         p, d, veh = self.preview, self.profile, self.vehicle
         if not math.isfinite(float(time[-1])) or d.distance_m.size < 3 or np.any(cap[1:] <= 0.05):
             return None
@@ -535,10 +536,11 @@ class PreviewController(TerrainFollowingController):
                               jerk_z_mps3=float(veh.psc_jerk_z_mps3),
                               accel_hor_mps2=min(p.accel_hor_mps2, p.decel_hor_mps2), max_v_hor_mps=c["max_v_hor_mps"])
         try:
-            return optimal_flight(d.distance_m, ground, self._mid_ground(), c["target_agl_m"], limits, cap,
-                                  floor_m=floor, time_budget_s=float(time[-1]) * (1.0 + 1e-6))
+            flight = optimal_flight(d.distance_m, ground, self._mid_ground(), c["target_agl_m"], limits, cap,
+                                    floor_m=floor, time_budget_s=float(time[-1]) * (1.0 + 1e-6))
         except OptimalFlightError:
             return None
+        return flight if flight.converged else None   # a plan must keep every limit
 
     def _mid_ground(self) -> NDArray[np.float64]:
         """The ground half-way between the profile's samples (K-1,), m (the optimal flight's Simpson rule)."""
