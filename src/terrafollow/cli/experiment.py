@@ -71,7 +71,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_flight_arguments(q)
     q.add_argument("--points", type=int, default=6, help="points on the front (%(default)s)")
     q.add_argument("--step-m", type=float, default=1.0, metavar="M",
-                   help="distance between samples, m (%(default)s: the DEM between them is measured, not optimised)")
+                   help="distance between samples, m (%(default)s, the grid errors are measured on: "
+                        "coarser samples leave the DEM's bends between them out of the optimisation)")
     q.add_argument("--out", type=Path, default=Path("out/experiment-bound"), help="output folder (%(default)s)")
     q.set_defaults(func=run_bound)
 
