@@ -294,3 +294,25 @@ def test_recorded_drag_is_the_model_drag_law():
         sel = steady & (speed >= lo) & (speed < lo + 1)
         assert sel.sum() > 50
         assert np.median(drag_h[sel]) == pytest.approx(np.median(model_h[sel]), rel=0.1), lo
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("run, bound_rms_m", [("calicanto_paper_L8", 0.0165), ("mulhacen_paper_L4", 0.0077)])
+def test_the_autopilots_altitude_estimate_wanders_centimetres_about_the_truth(run, bound_rms_m):
+    """The EKF altitude ArduCopter holds (POS.Alt) against SIM's true altitude, on the autopilot's clock: it runs
+    30-45 ms ahead of SIM's logged state and, that offset fitted out, still differs by centimetres, which no
+    controller on board can see. That
+    is a floor under any terrain follower's true AGL error, above 1.5x the optimal-control bound on the route
+    (docs/controller.md, "The bound": 0.0165 m on Calicanto, 0.0077 m on Mulhacén at the preview's time)."""
+    sim, pos = _table(run, "SIM"), _table(run, "POS")
+    ts, tp = sim["TimeUS"] * 1e-6, pos["TimeUS"] * 1e-6
+    keep = (tp > ts[0] + 5.0) & (tp < ts[-1] - 5.0)
+    t = tp[keep]
+    error = pos["Alt"][keep] - np.interp(t, ts, sim["Alt"])
+    climb = np.interp(t, ts, np.gradient(sim["Alt"], ts))
+    design = np.column_stack([np.ones_like(t), climb])
+    coef, *_ = np.linalg.lstsq(design, error, rcond=None)
+    residual = error - design @ coef
+    assert 0.025 <= coef[1] <= 0.045                      # s: the estimate ahead of SIM's logged state
+    assert np.std(residual) >= 1.5 * bound_rms_m, np.std(residual)
+    assert 0.02 <= np.std(residual) <= 0.06, np.std(residual)
