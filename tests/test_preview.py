@@ -252,7 +252,8 @@ def test_height_plan_is_the_wanted_height_where_the_limits_allow_and_within_them
     unbounded acceleration. The QP plan is the wanted height away from the kinks (and the hover start), keeps the
     climb, acceleration and jerk limits on its time grid, and never goes below a floor raised above the wanted."""
     from terrafollow.control.height_plan import optimal_height_m
-    from terrafollow.control.preview import _arrival_s, accel_passes
+    from terrafollow.control.preview import _arrival_s
+    from terrafollow.control.speed_profile import accel_passes
 
     s = np.arange(0.0, 1500.0, 5.0)
     wanted = 140.0 - 0.3 * np.clip(s - 500.0, 0.0, 250.0) + 0.3 * np.clip(s - 750.0, 0.0, 250.0)

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from terrafollow.control.optimal_flight import FlightLimits, OptimalFlight, OptimalFlightError, optimal_flight
 from terrafollow.control.route_profile import RouteProfile
+from terrafollow.control.speed_profile import accel_passes
 from terrafollow.control.terrain_following import ControllerParams, GroundFunction, Route, _corner_speed2
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.vehicle import VehicleParams, max_level_speed_mps
@@ -91,8 +92,6 @@ class BoundProblem:
 
     def min_time_s(self) -> float:
         """Shortest flight the speed caps and horizontal acceleration allow, ignoring height (s)."""
-        from terrafollow.control.preview import accel_passes
-
         v = np.sqrt(accel_passes(self.speed_cap_mps ** 2, self.distance_m, self.limits.accel_hor_mps2,
                                  self.limits.accel_hor_mps2, 0.0))
         return float(np.sum(2.0 * np.diff(self.distance_m) / np.maximum(v[1:] + v[:-1], 1e-9)))

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from terrafollow.control.speed_profile import accel_passes
 from terrafollow.errors import ConfigurationError, TerrafollowError
 from terrafollow.vehicle.shaping import MAX_DECEL_Z_MPS2, OVERSPEED_GAIN_Z
 
@@ -214,8 +215,6 @@ def _initial_guess(opti, s, wanted, cap, lim: FlightLimits, warm: OptimalFlight 
             opti.set_initial(var, val)
         opti.set_initial(total, float(warm.time_s[-1]))
         return
-    from terrafollow.control.preview import accel_passes
-
     fastest = np.sqrt(accel_passes(cap ** 2, s, lim.accel_hor_mps2, lim.accel_hor_mps2, 0.0))
     speed = np.concatenate((fastest[:1], np.maximum(fastest[1:], 0.5)))
     opti.set_initial(e, np.zeros_like(wanted))

@@ -69,6 +69,7 @@ from terrafollow.control.height_plan import optimal_height_m
 from terrafollow.control.optimal_flight import FlightLimits, OptimalFlight, OptimalFlightError, optimal_flight
 from terrafollow.control.pd import PAPER_MAX_V_VER_MPS, PAPER_PERIOD_S
 from terrafollow.control.route_profile import RouteProfile
+from terrafollow.control.speed_profile import accel_passes
 from terrafollow.control.terrain_following import (
     Command,
     ControllerParams,
@@ -306,24 +307,6 @@ def vertical_lead_s(vehicle: Any) -> float:
                  + vehicle.vertical_response_lag_s)
 
 
-def accel_passes(cap2_mps2: NDArray[np.float64], distance_m: NDArray[np.float64], accel_mps2: float,
-                 decel_mps2: float, v0_mps2: NDArray[np.float64] | float | None = None) -> NDArray[np.float64]:
-    """Squared speeds (..., K) under the squared caps with bounded braking and acceleration along distance.
-
-    Backward: ``v_k^2 <= cap_j^2 + 2 decel (s_j - s_k)`` for all j >= k; forward from ``v0^2`` at the
-    first sample (None: no start condition): ``v_k^2 <= v_j^2 + 2 accel (s_k - s_j)`` for j <= k. Both
-    are cumulative minima along the last axis.
-    """
-    q = cap2_mps2 + 2.0 * decel_mps2 * distance_m
-    back = np.flip(np.minimum.accumulate(np.flip(q, -1), axis=-1), -1) - 2.0 * decel_mps2 * distance_m
-    fwd = np.minimum.accumulate(back - 2.0 * accel_mps2 * distance_m, axis=-1) + 2.0 * accel_mps2 * distance_m
-    if v0_mps2 is not None:
-        start = np.asarray(v0_mps2, float)[..., None] + 2.0 * accel_mps2 * np.maximum(
-            distance_m - distance_m[..., :1], 0.0)
-        fwd = np.minimum(fwd, start)
-    return np.maximum(fwd, 0.0)
-
-
 @dataclass(frozen=True)
 class RoundedRoute:
     """The path the preview controller flies: the mission's legs with each inner corner replaced by an arc.
@@ -442,7 +425,6 @@ class PreviewController(TerrainFollowingController):
         self._off_route_m = 3.0 * float(self.vehicle.gnss_noise_m)
         flown = RouteProfile.sample(self.rounded.route, ground, params.step_m, cell, params.lateral_margin_m)
         self._arc_cap = self.rounded.arc_cap_mps[flown.leg] if flown.leg.size else np.zeros(0)
-        self._heading = _arc_heading(self.rounded)[flown.leg][None, :] if flown.leg.size else np.zeros((1, 0))
         # the profile reports the mission's legs (check names them); the controller steps along the flown ones
         self.profile = replace(flown, leg=self.rounded.leg_of[flown.leg] if self.rounded.leg_of.size else flown.leg)
         lead = horizontal_lag_s(self.vehicle)
@@ -472,7 +454,8 @@ class PreviewController(TerrainFollowingController):
         self._floor = np.stack([self._fine(p[2]) for p in plans])  # (C, F) raw floor: envelope + floor share of AGL
         self._effective = np.stack([p[3] for p in plans])   # (C, K) distance at full horizontal acceleration, m
         self._ground = self._fine(_fill_invalid(d.ground_m, d.valid))[None, :].repeat(len(plans), axis=0)
-        self._heading = self._fine(self._heading[0])[None, :] if self._heading.size else np.zeros((1, 0))
+        self._heading = self._fine(_arc_heading(self.rounded)[flown.leg])[None, :] if flown.leg.size \
+            else np.zeros((1, 0))
         v_top = float(np.max(self._cap)) if self._cap.size else 0.0
         reach = v_top * v_top / (2.0 * params.decel_hor_mps2) + v_top * (self._speed_lead + 2 * params.period_s)
         self.horizon_m = reach + 2.0 * d.step_m
@@ -531,10 +514,8 @@ class PreviewController(TerrainFollowingController):
         if not math.isfinite(float(time[-1])) or d.distance_m.size < 3 or np.any(cap[1:] <= 0.05):
             return None
         v_climb = c["climb_fraction"] * c["max_v_ver_mps"]
-        limits = FlightLimits(v_up_mps=v_climb, v_down_mps=v_climb, accel_z_mps2=c["accel_z_mps2"],
-                              speed_up_mps=float(veh.wpnav_speed_up_mps), speed_dn_mps=float(veh.wpnav_speed_dn_mps),
-                              jerk_z_mps3=float(veh.psc_jerk_z_mps3),
-                              accel_hor_mps2=min(p.accel_hor_mps2, p.decel_hor_mps2), max_v_hor_mps=c["max_v_hor_mps"])
+        limits = replace(FlightLimits.from_vehicle(veh, v_climb, c["max_v_hor_mps"]), accel_z_mps2=c["accel_z_mps2"],
+                         accel_hor_mps2=min(p.accel_hor_mps2, p.decel_hor_mps2))
         try:
             flight = optimal_flight(d.distance_m, ground, self._mid_ground(), c["target_agl_m"], limits, cap,
                                     floor_m=floor, time_budget_s=float(time[-1]) * (1.0 + 1e-6))
@@ -700,7 +681,8 @@ class PreviewController(TerrainFollowingController):
         # no faster than the lean allows at the climb the plan asks where the command takes effect (the vertical
         # feed-forward's): a saturated lean couples the ground speed to the vertical command
         climb_ahead = self._at(self._slope, s + v_est * self._ff_lead) * v_est
-        lean = top_speed_mps(self.vehicle, np.where(np.isfinite(alt), alt, self._at(self._height, s)), climb_ahead)
+        planned_here = self._at(self._height, s)
+        lean = top_speed_mps(self.vehicle, np.where(np.isfinite(alt), alt, planned_here), climb_ahead)
         speed = np.minimum(np.minimum(v_plan, (1.0 + LEAN_COMMAND_MARGIN) * lean), norm)
         ahead_valid = d.valid[idx].all(axis=1)
         valid_here = d.valid[np.minimum(np.rint(s / d.step_m).astype(np.int64), k_last)] & np.isfinite(alt)
@@ -720,7 +702,7 @@ class PreviewController(TerrainFollowingController):
             here_m = np.asarray(here_m, float)
             ok = np.asarray(here_ok, bool) & np.isfinite(here_m)
             offset = np.where(ok, here_m - self._at(self._ground, s), 0.0) * weight
-        reference = self._at(self._height, s) + offset
+        reference = planned_here + offset
         behind = self._at(self._height, s - v_est * self._lag) + offset
         feedback_error = behind - alt
         v_up = climb_ahead + self._kp * np.where(np.isfinite(feedback_error), feedback_error, 0.0)
