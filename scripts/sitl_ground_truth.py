@@ -3,6 +3,7 @@
     .venv/bin/python scripts/sitl_ground_truth.py --out out/sitl [--routes mulhacen,calicanto,...]
         [--controller preview] [--repeats 1] [--speedup 5] [--fly-args "--look-ahead 8"]
         [--sitl-params SIM_WIND_SPD=10,SIM_WIND_DIR=0,SIM_WIND_T=1] [--fly-args "--wind 10,0"]
+        [--sitl-params SIM_BARO_RND=0.4,SIM_BAR2_RND=0.4] [--gnss-wander 1.7,60,1]
 
 For each flight: the mission leg's figures in the flight log (the controller's view), in SITL's truth
 (DataFlash SIM against the DEM) and the autopilot's altitude-estimate error (POS - SIM); `check`'s
@@ -11,7 +12,10 @@ settings fly.json recorded) with the fidelity bounds of docs/vehicle-model.md: A
 p99 within 20 %, minimum AGL within 2 m, flight time within 10 %. Writes one JSON per flight and a
 markdown table (table.md) under --out; the SITL folders (DataFlash logs) are kept. ``--sitl-params``
 sets SITL parameters (SIM_WIND_SPD, SIM_WIND_DIR, SIM_WIND_TURB, SIM_WIND_T: the wind SITL flies in);
-``--fly-args "--wind SPEED,FROM"`` tells fly and check that wind (docs/wind.md).
+``--fly-args "--wind SPEED,FROM"`` tells fly and check that wind (docs/wind.md). Each flight's ``sensing``
+figures are the autopilot's estimate as fly read it against SIM (``replay.sensing``: altitude lag, noise and its
+correlation time, horizontal error); ``--gnss-wander`` gives SITL's GNSS receiver a horizontal error, which this
+build cannot (``terrafollow.sitl.GnssWander``; docs/vehicle-model.md, "Real sensors, measured").
 """
 
 from __future__ import annotations
@@ -38,10 +42,13 @@ AGL_M = 40.0
 
 
 def fly_route(name: str, out: Path, controller: str, speedup: float, fly_args: list[str],
-              fly_only: list[str] = (), sitl_params: dict[str, float] | None = None, model: bool = True) -> dict:
+              fly_only: list[str] = (), sitl_params: dict[str, float] | None = None, model: bool = True,
+              gnss=None) -> dict:
     from terrafollow.analysis.metrics import flight_metrics
     from terrafollow.replay.closedloop import mission_leg, read_flight_log
-    from terrafollow.replay.truth import EstimateError, fly_truth
+    from terrafollow.mission import load_mission
+    from terrafollow.replay.sensing import sensing_error
+    from terrafollow.replay.truth import EstimateError, flight_boot_s, fly_truth
     from terrafollow.sitl import fly_on_sitl
     from terrafollow.terrain import Terrain
 
@@ -54,10 +61,13 @@ def fly_route(name: str, out: Path, controller: str, speedup: float, fly_args: l
     if name in BELOW_START:
         terrain_dir, world = _world(dem, mission, out / "terrain")
         params.update(world)
+    if gnss is not None:
+        params.update(gnss.boot_params(float(load_mission(mission).lat_deg[0])))
     flight = fly_on_sitl(dem, mission, out, [*options, *fly_only, "--no-report"], speedup=speedup,
-                         terrain_dir=terrain_dir, params=params, timeout_s=7200.0)
+                         terrain_dir=terrain_dir, params=params, timeout_s=7200.0,
+                         during=gnss.during if gnss is not None else None)
     result: dict = {"route": name, "controller": controller, "speedup": speedup, "fly_args": [*fly_args, *fly_only],
-                    "sitl_params": sitl_params or {},
+                    "sitl_params": sitl_params or {}, "gnss_wander": asdict(gnss) if gnss is not None else None,
                     "exit_code": flight.exit_code, "wall_s": flight.wall_s, "check_time_s": planned,
                     "dataflash": str(flight.dataflash)}
     if flight.exit_code != 0:
@@ -65,10 +75,12 @@ def fly_route(name: str, out: Path, controller: str, speedup: float, fly_args: l
         return result
     settings = json.loads(flight.settings.read_text())
     flown = read_flight_log(flight.log)
+    leg = mission_leg(flight.log)
     with Terrain.open([str(d) for d in dem]) as terrain:
-        truth = fly_truth(flight.log, flight.dataflash, flight.tlog, terrain).rows(mission_leg(flight.log))
+        truth = fly_truth(flight.log, flight.dataflash, flight.tlog, terrain).rows(leg)
     result.update(logged=asdict(flight_metrics(flown, AGL_M)), true=asdict(flight_metrics(truth.log(flown), AGL_M)),
-                  estimate=asdict(EstimateError.of(truth)), model=asdict(_model(flight, out)) if model else None,
+                  estimate=asdict(EstimateError.of(truth)),
+                  sensing=asdict(sensing_error(flown, truth, flight_boot_s(flight.log, flight.tlog)[leg])), model=asdict(_model(flight, out)) if model else None,
                   vehicle_assumed=settings["vehicle_assumed"], speed_mps=settings["speed_mps"],
                   sensing_lag_s_measured=settings.get("sensing_lag_s_measured"))
     return result
@@ -140,18 +152,24 @@ def main(argv=None) -> int:
     p.add_argument("--fly-only-args", default="", help="fly options check does not take (--telemetry-rate ...)")
     p.add_argument("--sitl-params", default="", metavar="NAME=VALUE,...",
                    help="SITL parameters, e.g. SIM_WIND_SPD=10,SIM_WIND_DIR=0,SIM_WIND_T=1")
+    p.add_argument("--gnss-wander", metavar="STD_M,TC_S,SEED",
+                   help="a GNSS receiver's horizontal error, set as SIM_GPS1_GLTCH_X/Y in flight (terrafollow.sitl.GnssWander; "
+                        "the repeats take seeds SEED, SEED+1, ...)")
     p.add_argument("--tag", default="", help="appended to each flight's folder name (e.g. the wind)")
     p.add_argument("--no-model", action="store_true", help="skip the model's re-flight (replay --closed-loop)")
     args = p.parse_args(argv)
     from terrafollow.cli.emulate import parse_params
+    from terrafollow.sitl import GnssWander
 
     sitl_params = parse_params([args.sitl_params]) if args.sitl_params else None
+    wander = [float(x) for x in args.gnss_wander.split(",")] if args.gnss_wander else None
     rows = []
     for name in args.routes.split(","):
         for k in range(args.repeats):
             folder = args.out / f"{name}-{args.controller}{args.tag}-{k}"
+            gnss = GnssWander(wander[0], wander[1], seed=int(wander[2]) + k) if wander else None
             row = fly_route(name, folder, args.controller, args.speedup, shlex.split(args.fly_args),
-                            shlex.split(args.fly_only_args), sitl_params, model=not args.no_model)
+                            shlex.split(args.fly_only_args), sitl_params, model=not args.no_model, gnss=gnss)
             (folder / "figures.json").write_text(json.dumps(row, indent=1, default=float))
             rows.append(row)
             print(table([row]).splitlines()[-1], flush=True)

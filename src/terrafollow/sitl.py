@@ -281,6 +281,65 @@ class SitlFlight:
             return None
 
 
+@dataclass(frozen=True)
+class GnssWander:
+    """A GNSS receiver's horizontal position error on SITL, whose build here (ArduPilot, July 2025) has none to
+    set: its SIM_GPS1_* give a glitch, velocity noise and a vertical sine, and the horizontal wander parameter
+    (SIM_GPS1_HNSE) came later. A first-order Gauss-Markov process per axis (``std_m`` 1-sigma, correlation
+    time ``tc_s``, as ``VehicleParams.gnss_noise_*`` models it) set as SIM_GPS1_GLTCH_X/Y (degrees) from a
+    ground-station link every ``step_s`` of vehicle time: :meth:`boot_params` at boot (the process starts
+    stationary), :meth:`during` for :func:`fly_on_sitl` while ``fly`` flies. The receiver's error is then in
+    DataFlash GPS against SIM, the autopilot's in POS and GLOBAL_POSITION_INT."""
+
+    std_m: float
+    tc_s: float
+    step_s: float = 0.5
+    seed: int = 0
+
+    def _degrees(self, lat_deg: float) -> tuple[float, float]:
+        """Degrees of latitude and of longitude per metre at ``lat_deg``."""
+        per_m = 1.0 / 111_320.0
+        return per_m, per_m / math.cos(math.radians(lat_deg))
+
+    def _start(self):
+        import numpy as np
+
+        rng = np.random.default_rng(self.seed)
+        return rng, rng.normal(0.0, self.std_m, 2)
+
+    def boot_params(self, lat_deg: float) -> dict[str, float]:
+        """SIM_GPS1_GLTCH_X/Y of the process's first (stationary) draw, to boot SITL with."""
+        _, (north, east) = self._start()
+        dlat, dlon = self._degrees(lat_deg)
+        return {"SIM_GPS1_GLTCH_X": north * dlat, "SIM_GPS1_GLTCH_Y": east * dlon}
+
+    def during(self, sitl: Sitl, proc: subprocess.Popen) -> None:
+        """Step the process and send it to SITL until ``proc`` (fly) exits; paced on the wall clock at SITL's
+        speed-up, PARAM_SET without waiting for the echo."""
+        from pymavlink import mavutil
+
+        rng, offset = self._start()
+        dlat, dlon = self._degrees(sitl.config.home[0])
+        decay = math.exp(-self.step_s / self.tc_s)
+        kick = self.std_m * math.sqrt(1.0 - decay * decay)
+        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.port + 2}", source_system=251)
+        gcs.wait_heartbeat(timeout=30)
+        wall_step = self.step_s / sitl.config.speedup
+        next_s = time.monotonic()
+        try:
+            while proc.poll() is None:
+                while gcs.recv_msg() is not None:   # the echoes: read, or the link's buffer fills
+                    pass
+                offset = decay * offset + kick * rng.standard_normal(2)
+                for name, value in (("SIM_GPS1_GLTCH_X", offset[0] * dlat), ("SIM_GPS1_GLTCH_Y", offset[1] * dlon)):
+                    gcs.mav.param_set_send(gcs.target_system, gcs.target_component, name.encode(), value,
+                                           mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+                next_s += wall_step
+                time.sleep(max(0.0, next_s - time.monotonic()))
+        finally:
+            gcs.close()
+
+
 def fly_on_sitl(dem: Sequence[str | Path], mission: str | Path, out: str | Path, fly_args: Sequence[str] = (), *,
                 speedup: float = 1.0, params: dict[str, float] | None = None,
                 home: tuple[float, float, float, float] | None = None, terrain_dir: Path | None = None,
