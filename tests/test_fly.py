@@ -28,6 +28,7 @@ from terrafollow.link.mav import signing_key
 from terrafollow.mission import load_mission
 from terrafollow.sim.log import COLUMN_NAMES, FlightLog
 from terrafollow.terrain import Terrain
+from terrafollow.vehicle import vehicle_profile
 
 pytestmark = pytest.mark.wallclock
 
@@ -392,8 +393,9 @@ def test_tlog_records_both_directions(tmp_path, terrain, two_legs):
 
 
 def test_takeoff_measures_the_altitude_lag_and_the_preview_uses_it(tmp_path, terrain, short_leg):
-    """The emulated vehicle (``arducopter``: altitude 0.1 s low-passed, 0.1 m of noise; true climb rate):
-    the take-off climb measures the lag (link.sensing), the preview flies with it; a given one wins."""
+    """The emulated vehicle (``arducopter``: its altitude trails climbs by the profile's lag, 0 as measured on
+    SITL, with 0.04 m of noise; true climb rate): the take-off climb measures the lag (link.sensing), the preview
+    flies with it; a given one wins."""
     from terrafollow.control.preview import PreviewParams
 
     params = PreviewParams(target_agl_m=AGL_M, max_v_hor_mps=SPEED_MPS)
@@ -402,7 +404,8 @@ def test_takeoff_measures_the_altitude_lag_and_the_preview_uses_it(tmp_path, ter
     assert result.exit_code == EXIT_COMPLETE, result.reason
     measured = [line for line in lines if line.startswith("altitude lag behind the climb measured")]
     assert measured and "the preview uses" in measured[0], lines
-    assert result.sensing_lag_s_measured == pytest.approx(0.1, abs=0.05)
+    profile = vehicle_profile(None)
+    assert result.sensing_lag_s_measured == pytest.approx(profile.sensing_delay_s + profile.sensing_lag_s, abs=0.05)
     given = PreviewParams(target_agl_m=AGL_M, max_v_hor_mps=SPEED_MPS, sensing_lag_s=0.0)
     result, emu, log, lines = run_flight(tmp_path, terrain, short_leg, controller=given, airborne_agl_m=None,
                                          takeoff=True)

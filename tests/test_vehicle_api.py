@@ -35,7 +35,7 @@ def test_batch_matches_single_vehicles():
 
 
 def test_sensed_altitude_lags_and_is_noisy_only_with_rng():
-    prm = VehicleParams()
+    prm = replace(VehicleParams(), sensing_lag_s=0.1)   # the default profile's lag is 0 (measured on SITL): give one
     veh = Multicopter(prm, [[0.0, 0.0, 100.0]])
     for _ in range(40):
         veh.set_velocity_command(np.array([[0.0, 0.0, 3.0]]))

@@ -117,8 +117,11 @@ def test_biased_map_offsets_the_true_agl(pair, bias_m):
     log = run.log(0)
     np.testing.assert_allclose(log.world_agl_m, log.agl_m + bias_m, atol=1e-4)  # float32 heights near 300 m
     m = flight_metrics(log, AGL_M)
-    assert m.world_agl_error_mean_m == pytest.approx(plain.agl_error_mean_m + bias_m, abs=0.3)  # measured 0.11-0.15
-    assert m.agl_error_mean_m == pytest.approx(plain.agl_error_mean_m, abs=0.3)
+    # measured off by -0.12 / +0.15 m (+10 / -10 m of bias) with the profile's first sensor figures, +0.06 / +0.31 m
+    # with the measured ones (0.04 m altitude error, no lag), +0.06 / -0.26 m with no altitude noise: the two flights'
+    # stop timings differ, and each flight's mean of its 1.9 m std error is that uncertain
+    assert m.world_agl_error_mean_m == pytest.approx(plain.agl_error_mean_m + bias_m, abs=0.5)
+    assert m.agl_error_mean_m == pytest.approx(plain.agl_error_mean_m, abs=0.5)
     assert run.summary.world_agl_error_mean_m[0] == pytest.approx(m.world_agl_error_mean_m, abs=1e-9)
     assert run.summary.world_min_agl_m[0] == pytest.approx(m.world_min_agl_m, abs=1e-9)
 

@@ -71,7 +71,7 @@ def correlation_time_s(t_s: Array, x: Array) -> float:
         return math.nan
     k = int(below[0])
     frac = (acf[k - 1] - math.exp(-1.0)) / (acf[k - 1] - acf[k])
-    return (k - 1 + frac) * step
+    return float((k - 1 + frac) * step)
 
 
 def _east_north_m(lat_deg: Array, dlat_deg: Array, dlon_deg: Array) -> tuple[Array, Array]:

@@ -11,7 +11,10 @@ residual, east, north and up:
 
 Measured, not fitted: the command latency (the record's mean latency where it knows it, else half
 the telemetry interval plus the link) and the sensor noise (the RMS of the position residual's fast
-part, under 2 s: what the model cannot have produced; an upper bound, since model error is in it).
+part, under 2 s: what the model cannot have produced; an upper bound, since model error is in it). The
+estimate's slower wander about the truth, which is most of it, no log shows: on SITL with real parts' sensors
+this gives 0.009 m of altitude and 0.035 m of position noise against the truth's 0.05 and 1.3 m
+(docs/vehicle-model.md, "Real sensors, measured").
 The altitude estimate's delay and lag behind the true state are kept from the starting profile: a
 log holds the autopilot's estimate, never the truth it trails.
 """

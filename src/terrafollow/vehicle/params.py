@@ -77,15 +77,14 @@ class VehicleParams:
     ``tip_speed_mps``, ``motor_efficiency`` (motor + ESC, electrical -> shaft), ``avionics_power_w``.
 
     Sensors (what the companion computer reads; :mod:`terrafollow.vehicle.profiles` has the
-    sets for SITL as recorded and for a real vehicle): ``gnss_noise_m`` (1-sigma per horizontal
-    axis) with correlation time ``gnss_noise_tc_s`` (the EKF's position output wanders, it does not
-    jump at every read; 0: white); ``baro_noise_m`` (1-sigma of the altitude-estimate error) with
-    correlation time ``baro_noise_tc_s``; noise only when ``sense`` gets a generator. The altitude
-    read is the true altitude ``sensing_delay_s`` ago, low-passed with time constant
-    ``sensing_lag_s`` (0 and 0.1 s by default: a real EKF's altitude trails a climb a little; ``fly`` measures
-    their sum in flight, :mod:`terrafollow.link.sensing`). In SITL (noise-free barometer) the EKF altitude
-    the autopilot reports equals the simulator's true altitude to 5 cm with no lag: all four are zero
-    in ``arducopter-sitl``.
+    sets for SITL as recorded and for a real vehicle, and where each figure comes from): ``gnss_noise_m``
+    (1-sigma per horizontal axis) with correlation time ``gnss_noise_tc_s`` (the EKF's position output
+    wanders with the receiver's error, it does not jump at every read; 0: white); ``baro_noise_m`` (1-sigma
+    of the altitude-estimate error) with correlation time ``baro_noise_tc_s``; noise only when ``sense``
+    gets a generator. The altitude read is the true altitude ``sensing_delay_s`` ago, low-passed with time
+    constant ``sensing_lag_s`` (both 0 by default: measured on SITL, the EKF's altitude does not trail a
+    climb; ``fly`` measures their sum in flight, :mod:`terrafollow.link.sensing`). ``arducopter-sitl`` has
+    SITL's ideal sensors: all four figures zero.
 
     Simulation: ``physics_dt_s``, the integration step, 0.01 s. AC_PosControl runs at 400 Hz and
     its jerk-limited shaping is not step-size invariant: replaying SITL's own commands, a 0.05 s
@@ -125,10 +124,10 @@ class VehicleParams:
     avionics_power_w: float = 15.0
     gnss_noise_m: float = 0.3
     gnss_noise_tc_s: float = 5.0
-    baro_noise_m: float = 0.1
-    baro_noise_tc_s: float = 1.0
+    baro_noise_m: float = 0.04
+    baro_noise_tc_s: float = 3.0
     sensing_delay_s: float = 0.0
-    sensing_lag_s: float = 0.1
+    sensing_lag_s: float = 0.0
     command_latency_s: float = 0.053
     physics_dt_s: float = 0.01
 

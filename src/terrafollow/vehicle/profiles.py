@@ -3,10 +3,27 @@
 ``arducopter-sitl`` reproduces the shared recordings of ``terrafollow fly`` against ArduCopter 4.7
 SITL (``terrafollow replay``; docs/vehicle-model.md): SITL's barometer is noise-free and the
 altitude and position the autopilot reports are its simulator's true state, so no sensor noise,
-delay or lag; its frame model's air is at 25 deg C at every altitude. ``arducopter`` (the default) is the same airframe and autopilot with a real vehicle's
-sensors: an altitude estimate with 0.1 m of error wandering over ~1 s that trails climbs by 0.1 s,
-and 0.3 m of GNSS position error wandering over ~5 s. Those sensor figures are typical values, not
-measured here (no real-vehicle recording is shared): fit your own with ``terrafollow tune identify``.
+delay or lag; its frame model's air is at 25 deg C at every altitude.
+
+``arducopter`` (the default) is the same airframe and autopilot with a real vehicle's sensors, measured on
+SITL flights of the 0.94 km Calicanto slope with the sensors set to real parts' levels (docs/vehicle-model.md,
+"Real sensors, measured"; ``scripts/sitl_ground_truth.py --sitl-params SIM_BARO_RND=0.4,SIM_BAR2_RND=0.4,
+SIM_GPS1_VERR_X=0.087,... --gnss-wander 1.7,60,1``), the autopilot's estimate as ``fly`` reads it against SITL's
+truth (``replay.sensing``):
+
+- altitude: 0.04 m of error (0.030-0.053 m in six flights) wandering over 3 s (1.8-7.2 s), and no lag
+  (``sensing_delay_s`` = ``sensing_lag_s`` = 0: it runs 0.03-0.045 s *ahead* of the truth, as with SITL's
+  ideal barometer, which the model cannot); the barometer an MS5611's (TE MS5611-01BA03 datasheet: 0.027 mbar
+  RMS at the 1024 oversampling ArduPilot's driver uses, 0.23 m, SIM_BARO_RND 0.4 of uniform noise);
+- position: still the assumed 0.3 m per horizontal axis wandering over 5 s, not a real receiver's. SITL's EKF
+  passes a receiver's error on (92-98 % of its std, adding 0.02 m of its own), so the figure is the receiver's:
+  a u-blox NEO-M8N's is 1.7 m (datasheet: 2.0 m CEP with SBAS), which costs the preview 0.3-0.4 m of true AGL
+  error std on the slope. Taken as the default it moves the emulator's vehicle too, where it sets off fly's
+  no-progress stop at the start (the first waypoint 5 m off in the estimate): not changed until that is dealt
+  with. An RTK fixed solution fly sees on the link replaces the figure (``link.autopilot.with_gnss_fix``).
+
+Fit your own vehicle's dynamics with ``terrafollow tune identify``; it cannot measure these sensor figures
+(a log holds the estimate, not the truth it wanders about).
 """
 
 from __future__ import annotations
@@ -56,8 +73,8 @@ def vehicle_profile(name_or_path: str | Path | None) -> VehicleParams:
 
 def assumed_vehicle_note(vehicle: VehicleParams) -> str:
     """What a flight on an assumed vehicle (no ``--vehicle``) takes for granted, and how to measure it."""
-    return (f"vehicle model: the assumed profile {DEFAULT_PROFILE!r} (typical values, not measured on this vehicle): "
-            f"altitude estimate trailing climbs by {vehicle.sensing_lag_s:g} s (the one that matters most: the preview "
-            f"flies lag x climb rate off its plan when it is wrong), {vehicle.baro_noise_m:g} m altitude and "
-            f"{vehicle.gnss_noise_m:g} m GNSS error; measure them with `terrafollow tune identify --flight LOG` "
-            "on a flight of this vehicle and give the result as --vehicle V.json (on SITL: --vehicle arducopter-sitl)")
+    return (f"vehicle model: the assumed profile {DEFAULT_PROFILE!r} (real parts' figures measured on SITL, not on this vehicle): "
+            f"{vehicle.gnss_noise_m:g} m GNSS error (assumed), {vehicle.baro_noise_m:g} m altitude error, "
+            f"the altitude trailing climbs by {vehicle.sensing_delay_s + vehicle.sensing_lag_s:g} s (fly measures it in "
+            "flight); fit this vehicle's dynamics with `terrafollow tune identify --flight LOG` on one of its flights "
+            "and give the result as --vehicle V.json (on SITL: --vehicle arducopter-sitl)")
