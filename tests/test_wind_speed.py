@@ -93,15 +93,29 @@ def test_replan_thresholds():
     assert changed(None, Wind(1.5, 0.0)) and not changed(None, Wind(0.8, 0.0))
 
 
+def test_turbulence_slows_the_reach_as_it_slowed_sitl():
+    # docs/vehicle-model.md "Against SITL": at the lean in a 5 m/s headwind on the slope route (108-198 m),
+    # SIM_WIND_TURB 2 took SITL's mean ground speed from 5.22 to 5.09 m/s (-2.5 %): the gusts' mean drag
+    steady = float(max_level_speed_mps(VEHICLE, 150.0, Wind(5.0, 0.0), 0.0))
+    gusty = float(max_level_speed_mps(VEHICLE, 150.0, Wind(5.0, 0.0, 2.0), 0.0))
+    assert gusty / steady == pytest.approx(5.09 / 5.22, abs=0.005)
+    lean = LeanLimit(VEHICLE, Wind(5.0, 0.0, 2.0))
+    assert float(lean.ground_speed_mps(150.0, 0.0, 0.0)) == pytest.approx(gusty, rel=0.01)
+    assert LeanLimit(VEHICLE, Wind(0.0, 0.0, 2.0)).wind is not None   # turbulence alone slows it too
+
+
 def test_configure_flight_gives_the_preview_the_wind_and_the_paper_the_slowest_leg():
-    wind = Wind(5.0, 0.0, 1.5)
+    wind = Wind(5.0, 0.0)
     va = float(max_level_speed_mps(VEHICLE, ALT_M))
     kw = dict(wind=wind, leg_courses_deg=(0.0, 180.0), leg_alts_amsl_m=(ALT_M, ALT_M))
     paper = configure_flight(ControllerParams(max_v_hor_mps=15.0), VEHICLE, ALT_M, **kw)
     assert paper.params.max_v_hor_mps == pytest.approx(WIND_SPEED_MARGIN * (va - 5.0), rel=1e-3)
     assert [leg.leg for leg in paper.legs] == [0, 1] and paper.wind == wind
+    gusty = configure_flight(ControllerParams(max_v_hor_mps=15.0), VEHICLE, ALT_M,
+                             **{**kw, "wind": Wind(5.0, 0.0, 1.5)})
+    assert gusty.params.max_v_hor_mps < paper.params.max_v_hor_mps   # the gusts' mean drag is planned for
     preview = configure_flight(PreviewParams(max_v_hor_mps=15.0), VEHICLE, ALT_M, **kw)
-    assert preview.params.wind == Wind(5.0, 0.0)               # the steady part: turbulence is not planned for
+    assert preview.params.wind == wind
     assert preview.params.max_v_hor_mps == pytest.approx(0.9 * va, rel=1e-3)   # it plans per sample itself
     again = configure_flight(paper.params, VEHICLE, ALT_M, **kw)
     assert again.params == paper.params                        # applying it twice gives the same

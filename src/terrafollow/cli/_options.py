@@ -123,7 +123,7 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_wind_argument(parser: argparse.ArgumentParser, what: str = "flies in",
-                      planned: str = "; the controller plans its speed for its steady part (docs/wind.md)") -> None:
+                      planned: str = "; the controller plans its speed for it, the gusts' mean drag included (docs/wind.md)") -> None:
     """``--wind SPEED,FROM_DEG[,TURB]``: the same option for every command that takes a wind."""
     parser.add_argument("--wind", metavar="SPEED,FROM_DEG[,TURB]", default=None,
                         help=f"{what} a wind of SPEED m/s blowing from FROM_DEG (0 north, 90 east), with TURB m/s "

@@ -13,8 +13,9 @@ assumed), the margin it takes, 3 x hypot(vertical 1-sigma, slope x horizontal 1-
 ``--canopy`` where tree tops stand above the map, against the wanted AGL (refused below the margin,
 a warning within ``--min-clearance`` of it), and the downward rangefinder range that would correct
 the map online.
-``--wind SPEED,FROM_DEG[,TURB]`` checks the flight in that steady wind (docs/wind.md): each leg's reachable
-ground speed (the lean's, the drag acting on the airspeed, the crosswind compensated), the legs it slows, the
+``--wind SPEED,FROM_DEG[,TURB]`` checks the flight in that wind (docs/wind.md): each leg's reachable
+ground speed (the lean's, the drag acting on the airspeed, the crosswind compensated, the gusts' mean drag
+added), the legs it slows, the
 predicted flight time (the preview's plan made for the wind), and refuses a leg without headway.
 Exit 0: safe to fly (possibly with warnings); 1: refused; 2: bad input.
 """

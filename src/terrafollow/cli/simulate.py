@@ -12,9 +12,9 @@ following); ``--agl`` is then the wanted height the metrics measure against.
 ``--world DEM...`` flies the vehicle over another terrain than the map the controller reads (``--dem``;
 e.g. a ``terrafollow dem derive`` variant, or the lidar DSM under a DTM map): log, metrics and report give
 the AGL above the world (the truth) beside the AGL above the map; default: the map is the world.
-``--wind SPEED,FROM_DEG[,TURB]`` flies in a steady wind blowing from FROM_DEG (as SITL's SIM_WIND_SPD,
-SIM_WIND_DIR, SIM_WIND_TURB; docs/vehicle-model.md, "Wind"); the controller plans its speed for its steady
-part, as ``check --wind`` and ``fly --wind`` (docs/wind.md).
+``--wind SPEED,FROM_DEG[,TURB]`` flies in a wind blowing from FROM_DEG with turbulence (as SITL's SIM_WIND_SPD,
+SIM_WIND_DIR, SIM_WIND_TURB; docs/vehicle-model.md, "Wind"); the controller plans its speed for it (the steady
+wind and the gusts' mean drag), as ``check --wind`` and ``fly --wind`` (docs/wind.md).
 Exit 0 when the mission completed without touching the ground (the world's), 1 otherwise.
 """
 

@@ -12,8 +12,9 @@
   preview plans its climbs with it: a plan above the hard limit would be clipped in flight).
 - **Steering.** Real flight follows the leg with cross-track correction (``require_leg``): ArduCopter
   ignores direction changes while lean-saturated, which waypoint steering relies on.
-- **Wind.** In a steady ``wind`` each leg's reachable ground speed is the lean's along its course
-  (:mod:`~terrafollow.control.wind_speed`: the drag on the airspeed, the crosswind compensated), taken at the
+- **Wind.** In a ``wind`` each leg's reachable ground speed is the lean's along its course
+  (:mod:`~terrafollow.control.wind_speed`: the drag on the airspeed, the crosswind compensated, the gusts' mean
+  drag added), taken at the
   leg's lowest altitude (the densest air, the slowest); the command there is at most ``WIND_SPEED_MARGIN`` of it.
   The preview controller is given the wind and plans its speed sample by sample from it; the paper's controller
   flies one speed, so it flies the slowest leg's. A leg without headway is for ``check`` to refuse.
@@ -69,8 +70,8 @@ def configure_flight(params: ControllerSpec, vehicle: VehicleParams, start_alt_a
                      require_leg: bool = False, wind: Wind | None = None, leg_courses_deg: Sequence[float] = (),
                      leg_alts_amsl_m: Sequence[float] = ()) -> FlightConfiguration:
     """The configuration ``params`` fly on ``vehicle`` from ``start_alt_amsl_m`` (m AMSL, sets the air
-    density of the lean-limited speed), within the hard limits given (m/s), in a steady ``wind`` (its
-    turbulence is not planned for) along legs of ``leg_courses_deg`` (deg from north) whose lowest
+    density of the lean-limited speed), within the hard limits given (m/s), in a ``wind`` (steady, and the
+    mean drag of its turbulence, which slows a vehicle at the lean) along legs of ``leg_courses_deg`` (deg from north) whose lowest
     altitudes are ``leg_alts_amsl_m`` (m AMSL)."""
     if not 0 < speed_margin <= 1:
         raise ConfigurationError(f"speed margin must be in (0, 1], got {speed_margin!r}")
@@ -89,7 +90,7 @@ def configure_flight(params: ControllerSpec, vehicle: VehicleParams, start_alt_a
     if vertical < v_ver:
         notes.append(f"vertical limit {v_ver:g} m/s bounded by the hard limits (climb {max_climb_mps:g}, "
                      f"descent {max_descent_mps:g} m/s): {vertical:g} m/s")
-    if wind is not None and wind.speed_mps == 0:
+    if wind is not None and wind.calm:
         wind = None
     legs: tuple[LegSpeed, ...] = ()
     if wind is not None:
@@ -98,7 +99,7 @@ def configure_flight(params: ControllerSpec, vehicle: VehicleParams, start_alt_a
         legs = leg_speeds(vehicle, wind, leg_courses_deg, leg_alts_amsl_m, speed)
         notes.extend(_wind_notes(wind, legs, speed))
         if params.name == "preview":
-            changes_wind: dict[str, object] = {"wind": replace(wind, turbulence_mps=0.0)}
+            changes_wind: dict[str, object] = {"wind": wind}
         else:
             slowest = min((leg.speed_mps for leg in legs if leg.headway), default=speed)   # check refuses the rest
             if slowest < speed:

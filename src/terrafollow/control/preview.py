@@ -136,8 +136,9 @@ class PreviewParams:
         and corner budget is WPNAV_ACCEL, the braking the speed plan uses).
     fusion : the rangefinder fusion (:mod:`~terrafollow.control.fusion`: the plan corrected by the map's error
         measured online, the surface held above); None flies the map alone, whatever the observations carry.
-    wind : the steady wind the plan's speed is made for (:mod:`~terrafollow.control.wind_speed`: the ground speed
-        the lean reaches along the track, ``WIND_SPEED_MARGIN`` of it); None still air.
+    wind : the wind the plan's speed is made for (:mod:`~terrafollow.control.wind_speed`: the ground speed the
+        lean reaches along the track in its steady part and its gusts' mean drag, ``WIND_SPEED_MARGIN`` of it);
+        None still air.
         :meth:`PreviewController.set_wind` re-plans the speed for a new estimate in flight.
     """
 
@@ -557,13 +558,18 @@ class PreviewController(TerrainFollowingController):
         self._v_cmd = np.zeros(self.n)
 
     def _along(self, east: NDArray[np.float64], north: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Distance along the route of each vehicle's projection on its current leg, m."""
+        """Distance along the route of each vehicle's projection on its current leg, m; on the leg before while it
+        has not reached the current one's start (the target advances within the acceptance radius, as long as an
+        arc's chords: on the current leg alone the distance would stall at its start, the plan with it)."""
         legs = self._leg_len.shape[0]
         if legs == 0:
             return np.zeros(self.n)
         leg = np.minimum(np.maximum(self._target - 1, 0), legs - 1)
+        before = np.maximum(leg - 1, 0)
         proj = (east - self._wp_e[leg]) * self._unit_e[leg] + (north - self._wp_n[leg]) * self._unit_n[leg]
-        s = self._cum[leg] + np.minimum(np.maximum(proj, 0.0), self._leg_len[leg])
+        back = (east - self._wp_e[before]) * self._unit_e[before] + (north - self._wp_n[before]) * self._unit_n[before]
+        s = np.where((proj < 0) & (leg > 0), self._cum[before] + np.minimum(np.maximum(back, 0.0), self._leg_len[before]),
+                     self._cum[leg] + np.minimum(np.maximum(proj, 0.0), self._leg_len[leg]))
         return np.where(self._complete, self._cum[-1], s)
 
     def _at(self, table: NDArray[np.float64], s: NDArray[np.float64],

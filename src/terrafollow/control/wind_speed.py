@@ -8,7 +8,8 @@ isotropic drag it would be the wind triangle, ``tailwind + sqrt(Va^2 - crosswind
 top airspeed (:func:`triangle_ground_speed_mps`). Into a headwind close to the top airspeed the ground
 speed is the difference of two near numbers: 1 % of drag is then tens of % of ground speed, so in a wind
 the controllers command ``WIND_SPEED_MARGIN`` of it, below the lean, where the vehicle flies the command
-and the flight time is the plan's.
+and the flight time is the plan's. Turbulence slows a vehicle at the lean (the drag is quadratic: the gusts
+add CdA sigma^2 of mean drag), so the reach is taken with the gusts' mean drag.
 
 :class:`LeanLimit` gives the reachable ground speed at any altitude, climb rate and course, from tables
 (the preview controller asks it every period): still air, the lean-limited top speed while climbing
@@ -53,11 +54,12 @@ def _top_speed_table(vehicle: Any) -> NDArray[np.float64]:
 
 
 @functools.lru_cache(maxsize=8)
-def _level_ground_table(vehicle: Any, speed_mps: float, from_deg: float) -> NDArray[np.float64]:
-    """The reachable level ground speed (m/s) in the steady wind on the grid altitude x course (one solve)."""
+def _level_ground_table(vehicle: Any, speed_mps: float, from_deg: float, turbulence_mps: float) -> NDArray[np.float64]:
+    """The reachable level ground speed (m/s) in the wind (the gusts' mean drag included) on the grid
+    altitude x course (one solve)."""
     from terrafollow.vehicle.aero import max_level_speed_mps
 
-    return np.asarray(max_level_speed_mps(vehicle, _TOP_ALT_M[:, None], Wind(speed_mps, from_deg),
+    return np.asarray(max_level_speed_mps(vehicle, _TOP_ALT_M[:, None], Wind(speed_mps, from_deg, turbulence_mps),
                                           _COURSE_DEG[None, :]), float)
 
 
@@ -104,13 +106,15 @@ def triangle_ground_speed_mps(airspeed_mps: ArrayLike, tailwind_mps: ArrayLike,
 
 
 class LeanLimit:
-    """The reachable ground speed of ``vehicle`` in ``wind`` (its steady part; None still air), from tables."""
+    """The reachable ground speed of ``vehicle`` in ``wind`` (its steady part and its gusts' mean drag; None
+    still air), from tables."""
 
     def __init__(self, vehicle: Any, wind: Wind | None) -> None:
         self.vehicle = vehicle
-        self.wind = None if wind is None or wind.speed_mps == 0 else wind
+        self.wind = None if wind is None or wind.calm else wind
         self._level = None if self.wind is None else _level_ground_table(vehicle, self.wind.speed_mps,
-                                                                           self.wind.from_deg)
+                                                                           self.wind.from_deg,
+                                                                           self.wind.turbulence_mps)
 
     def ground_speed_mps(self, alt_amsl_m: ArrayLike, climb_mps: ArrayLike, course_deg: ArrayLike) -> NDArray[np.float64]:
         """The top ground speed (m/s) at ``alt_amsl_m`` climbing at ``climb_mps`` along ``course_deg`` (broadcast)."""

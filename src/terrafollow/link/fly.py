@@ -200,6 +200,8 @@ class _Flight:
         if wind is None or not self.wind_trusted or not hasattr(ctrl, "set_wind") or not changed(ctrl.wind, wind):
             return
         was = ctrl.wind
+        if was is not None:  # WIND has no turbulence: the forecast's stays planned for
+            wind = replace(wind, turbulence_mps=was.turbulence_mps)
         ctrl.set_wind(wind)
         self.out(f"wind estimate {wind.speed_mps:.1f} m/s from {wind.from_deg:.0f} deg: speed re-planned (was planned "
                  + ("for still air)" if was is None else f"for {was.speed_mps:.1f} m/s from {was.from_deg:.0f} deg)"))

@@ -243,7 +243,7 @@ def evaluate_case_chunk(chunk: list[Config], setup: MissionSetup) -> list[Row]:
     terrain = open_terrain(case.dem)
     params = batch_params(setup.controller, chunk, reps, case.target_agl_m, setup.score.max_v_hor_mps)
     if setup.wind is not None and setup.controller == "preview":
-        params = replace(params, wind=replace(setup.wind, turbulence_mps=0.0))
+        params = replace(params, wind=setup.wind)
     try:
         # one noise stream per replicate (a single seed would give every vehicle the same noise)
         seeds = [setup.seed + r for _ in range(n) for r in range(reps)]

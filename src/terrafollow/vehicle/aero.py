@@ -123,8 +123,9 @@ def climbing_top_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike, climb_m
     descending) at altitude ``alt_amsl_m`` (m AMSL, any shape): the vehicle model's steady state (the
     drag in the body frame above; AC_PosControl's lean limit g tan(ANGLE_MAX) on a thrust that also holds
     the climb against its drag, less the lift a leaning body's drag gives). In a ``wind`` (its steady
-    part), the ground speed along the track ``course_deg`` (degrees from north, clockwise): slower
-    into a headwind, faster with a tailwind, and 0 where no speed holds the track against it; with a
+    part, and the mean drag its turbulence adds), the ground speed along the track ``course_deg`` (degrees
+    from north, clockwise): slower into a headwind, faster with a tailwind, and 0 where no speed holds the
+    track against it; with a
     wind, ``alt_amsl_m``, ``climb_mps`` and ``course_deg`` may be arrays broadcasting together."""
     rho = np.asarray(air_density_kgpm3(alt_amsl_m, params.air_temperature_c), dtype=float)
     u_h = GRAVITY_MPS2 * math.tan(math.radians(params.angle_max_deg))
@@ -150,6 +151,22 @@ def climbing_top_speed_mps(params: VehicleParams, alt_amsl_m: ArrayLike, climb_m
     return 0.5 * (lo + hi)
 
 
+def _gust_points_mps(wind: Wind) -> tuple[tuple[float, float, float], ...]:
+    """Equal-weight gusts (east, north, up; m/s) over which the mean drag in ``wind``'s turbulence is taken: the
+    six points +-sqrt(3) sigma along each axis, whose mean of a polynomial in the gust up to degree 3 is the
+    Gaussian's (the quadratic drag's mean grows by CdA sigma^2 along an airspeed well above sigma); still air's
+    one point without turbulence. The attitude (lagging 0.15 s) does not follow SITL's 41 ms gusts."""
+    if wind.turbulence_mps == 0:
+        return ((0.0, 0.0, 0.0),)
+    points = []
+    for axis, sigma in enumerate(wind.gust_sigma_mps):
+        for sign in (1.0, -1.0):
+            g = [0.0, 0.0, 0.0]
+            g[axis] = sign * math.sqrt(3.0) * sigma
+            points.append((g[0], g[1], g[2]))
+    return tuple(points)
+
+
 def _top_ground_speed_mps(params: VehicleParams, rho: NDArray[np.float64], u_h: float, climb_mps: ArrayLike, wind: Wind,
                           course_deg: ArrayLike) -> NDArray[np.float64]:
     """The top ground speed along ``course_deg`` in ``wind``: the lean limit's horizontal thrust turned
@@ -160,12 +177,17 @@ def _top_ground_speed_mps(params: VehicleParams, rho: NDArray[np.float64], u_h: 
     cx, cy = np.sin(course), np.cos(course)
     wx, wy, wz = wind.velocity_enu_mps
 
+    gusts = _gust_points_mps(wind)
+
     def excess(s_mps: NDArray[np.float64]) -> NDArray[np.float64]:
         vx, vy, vz = s_mps * cx - wx, s_mps * cy - wy, climb - wz
         ux, uy, u_z = u_h * cx, u_h * cy, np.zeros_like(s_mps)
         for _ in range(30):  # the attitude that faces the drag it makes, a contraction
-            g_x, g_y, g_z = drag_accel_mps2(NUMPY_OPS, params, vx, vy, vz, ux, uy, u_z, rho,
-                                            course=(s_mps * cx, s_mps * cy))
+            g_x = g_y = g_z = 0.0
+            for dx, dy, dz in gusts:  # the mean drag over the gusts, at the attitude of the mean
+                a_x, a_y, a_z = drag_accel_mps2(NUMPY_OPS, params, vx - dx, vy - dy, vz - dz, ux, uy, u_z, rho,
+                                                course=(s_mps * cx, s_mps * cy))
+                g_x, g_y, g_z = g_x + a_x / len(gusts), g_y + a_y / len(gusts), g_z + a_z / len(gusts)
             g_h = np.maximum(np.hypot(g_x, g_y), 1e-12)
             ux, uy, u_z = -u_h * g_x / g_h, -u_h * g_y / g_h, -g_z
         return u_h * (1.0 + u_z / GRAVITY_MPS2) - g_h

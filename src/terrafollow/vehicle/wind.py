@@ -51,6 +51,18 @@ class Wind:
             raise ConfigurationError(f"Wind.turbulence_tc_s must be finite and > 0 s, got {self.turbulence_tc_s!r}")
 
     @property
+    def calm(self) -> bool:
+        """No wind and no turbulence: still air."""
+        return self.speed_mps == 0 and self.turbulence_mps == 0
+
+    @property
+    def gust_sigma_mps(self) -> tuple[float, float, float]:
+        """1-sigma of the turbulence per axis (east, north, up), m/s: SITL's horizontal gust magnitude along a
+        random azimuth is 1/sqrt 2 of SIM_WIND_TURB per horizontal axis, its vertical gust all of it."""
+        t = self.turbulence_mps
+        return t / math.sqrt(2.0), t / math.sqrt(2.0), t
+
+    @property
     def velocity_enu_mps(self) -> tuple[float, float, float]:
         """The steady wind's velocity (east, north, up), m/s: where the air goes, opposite ``from_deg``."""
         a = math.radians(self.from_deg)
@@ -87,8 +99,7 @@ class WindSeries:
 
     def _sigma_mps(self) -> NDArray[np.float64]:
         """1-sigma of the gust per axis (east, north, up), m/s."""
-        t = self._wind.turbulence_mps
-        return np.array([t / math.sqrt(2.0), t / math.sqrt(2.0), t])
+        return np.array(self._wind.gust_sigma_mps)
 
     def index(self, t_s: float) -> int:
         """The sample in force at time ``t_s`` (s)."""
