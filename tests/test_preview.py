@@ -115,6 +115,29 @@ def test_a_corner_is_flown_on_an_arc_within_the_corner_error_at_the_speed_its_ra
     assert np.max(off_x) < 2.0 and np.min(off_y) > -2.0  # no overshoot past either leg
 
 
+def test_on_a_slow_arc_the_plan_follows_the_vehicle_chord_by_chord():
+    """A 6 deg turn rounded with the 3 m corner error is a 230 m arc (R = 3 / (1 / cos 3 deg - 1) = 2188 m) of 2 m
+    chords, as long as the acceptance radius: each chord's end is reached 2 m early. Flown at 2 m/s up a 12 %
+    ramp, the reference must stay the wanted height above the ground under the vehicle; were the distance along
+    the route to stall at each chord's start until the vehicle got there, it would lag 1 s per chord (0.24 m)."""
+    params = PreviewParams(target_agl_m=AGL_M, max_v_hor_mps=2.0)
+    turn = np.radians(6.0)
+    route = Route(np.array([[0.0, 0.0], [300.0, 0.0], [300.0 + 300.0 * np.cos(turn), 300.0 * np.sin(turn)]]))
+    ground = ramp_ground(0.12, 0.0, 1000.0)
+    ctrl = params.build(route, ground, 1)
+    veh = Multicopter(VehicleParams(), np.array([[0.0, 0.0, 100.0 + AGL_M]]))
+    gaps = []
+    for _ in range(int(220.0 / params.period_s)):
+        p = veh.position_m
+        cmd = ctrl.step(Observation(p[:, 0], p[:, 1], p[:, 2]))
+        veh.set_velocity_command(np.column_stack([cmd.v_east_mps, cmd.v_north_mps, cmd.v_up_mps]))
+        veh.advance(params.period_s)
+        if 200.0 < p[0, 0] < 400.0:   # on the arc
+            gaps.append(cmd.reference_m[0] - (ground(p[:, 0], p[:, 1])[0][0] + AGL_M))
+    assert len(gaps) > 400   # 200 m at 2 m/s
+    assert np.max(np.abs(gaps)) < 0.05   # a stalled chord is 0.24 m
+
+
 def fly_loop(params: PreviewParams, ground, route: Route, duration_s: float, start_alt_m: float):
     """Close the loop with the vehicle model on true state (no simulator): positions (T, 3)."""
     ctrl = params.build(route, ground, 1)
