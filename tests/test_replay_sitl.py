@@ -316,3 +316,16 @@ def test_the_autopilots_altitude_estimate_wanders_centimetres_about_the_truth(ru
     assert 0.025 <= coef[1] <= 0.045                      # s: the estimate ahead of SIM's logged state
     assert np.std(residual) >= 1.5 * bound_rms_m, np.std(residual)
     assert 0.02 <= np.std(residual) <= 0.06, np.std(residual)
+
+
+def test_replay_refuses_a_recorded_wind_or_vehicle_it_cannot_read_naming_the_file(tmp_path):
+    from terrafollow.cli.replay import _recorded_vehicle_and_wind
+    from terrafollow.errors import ConfigurationError
+    from terrafollow.vehicle.wind import Wind
+
+    path = tmp_path / "fly.json"
+    assert _recorded_vehicle_and_wind({"wind": {"speed_mps": 5.0, "from_deg": 90.0}}, path) == (None, Wind(5.0, 90.0))
+    for settings in ({"wind": {"speed_mps": 5.0, "from_deg": 400.0}}, {"wind": {"gust": 1.0}},
+                     {"vehicle": {"propeller_colour": "red"}}):
+        with pytest.raises(ConfigurationError, match="fly.json: its recorded vehicle or wind"):
+            _recorded_vehicle_and_wind(settings, path)

@@ -62,7 +62,6 @@ def run(args: argparse.Namespace) -> int:
 
     from terrafollow.cli._options import vehicle_params
     from terrafollow.replay import closed_loop, open_loop_drift, read_flight_log, read_record
-    from terrafollow.vehicle import VehicleParams
 
     if args.restart_m is not None and not args.closed_loop:
         raise ConfigurationError("--restart-at needs --closed-loop")
@@ -92,13 +91,8 @@ def run(args: argparse.Namespace) -> int:
         if args.mission is None:
             settings = _flight_settings(args, csv_log)
             model = _as_flown(vehicle, settings)
-            if settings.get("vehicle"):
-                flown_vehicle = VehicleParams(**settings["vehicle"])
+            flown_vehicle, wind = _recorded_vehicle_and_wind(settings, csv_log.with_suffix(".json"))
             start = settings.get("start_alt_amsl_m")
-            if settings.get("wind"):
-                from terrafollow.vehicle.wind import Wind
-
-                wind = Wind(**settings["wind"])
         terrain, setup = open_flight(args, flown_vehicle or model, start)
         with terrain:
             result = closed_loop(terrain, setup.mission, setup.params, model, read_flight_log(csv_log), record,
@@ -171,6 +165,19 @@ def _as_flown(vehicle, settings: dict):
 
     flown = settings.get("vehicle") or {}
     return replace(vehicle, **{name: flown[name] for name in AUTOPILOT_FIELDS if name in flown})
+
+
+def _recorded_vehicle_and_wind(settings: dict, path: Path):
+    """The vehicle the flight's controller was built with and the wind it was told (None where not recorded)."""
+    from terrafollow.vehicle import VehicleParams
+    from terrafollow.vehicle.wind import Wind
+
+    try:
+        vehicle = VehicleParams(**settings["vehicle"]) if settings.get("vehicle") else None
+        wind = Wind(**settings["wind"]) if settings.get("wind") else None
+    except (TypeError, ConfigurationError) as exc:
+        raise ConfigurationError(f"{path}: its recorded vehicle or wind is not one this version reads ({exc})") from None
+    return vehicle, wind
 
 
 def _flight_settings(args: argparse.Namespace, csv_log: Path) -> dict:
