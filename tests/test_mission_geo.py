@@ -428,3 +428,20 @@ def test_placemark_inside_a_placemark_is_refused(tmp_path):
     body = "<Placemark><name>a</name><Placemark><Point><coordinates>-0.56,39.44</coordinates></Point></Placemark></Placemark>"
     with pytest.raises(MissionError, match=r"nested\.kml: Placemark #2: a Placemark inside another Placemark"):
         load_mission(_write(tmp_path, "nested.kml", _kml(body)))
+
+
+def test_ardupilot_metres_are_its_spheres():
+    """ArduPilot's Location (AP_Common) maps 1e-7 deg of latitude to LOCATION_SCALING_FACTOR = 1e-7 x pi / 180 x
+    6378100 m and of longitude to that x cos(lat): its NED metres against the ellipsoid's, from two points 1 km
+    apart north and east at Mulhacen's latitude."""
+    from terrafollow.geodesy import GEOD, ardupilot_metre_scale
+
+    lat, lon = 37.05, -3.31
+    k_east, k_north = ardupilot_metre_scale(lat)
+    lon2, lat2, _ = GEOD.fwd(lon, lat, 0.0, 1000.0)
+    ap_north_m = (lat2 - lat) * 1e7 * 0.011131884502145034
+    assert k_north * 1000.0 == pytest.approx(ap_north_m, rel=2e-6)
+    lon3, lat3, _ = GEOD.fwd(lon, lat, 90.0, 1000.0)
+    ap_east_m = (lon3 - lon) * 1e7 * 0.011131884502145034 * np.cos(np.radians(lat))
+    assert k_east * 1000.0 == pytest.approx(ap_east_m, rel=2e-6)
+    assert (k_east, k_north) == pytest.approx((0.99877, 1.00307), abs=1e-5)

@@ -74,3 +74,6 @@ def test_sitl_dtm_map_over_the_dsm_world_with_the_rangefinder_holds_the_canopy(t
                               climb_mps=4.5, accel_mps2=1.0, jerk_mps3=5.0, speed_up_mps=2.5, speed_dn_mps=1.5)
     assert bound.p99_abs_error_m - 1.0 < true.agl_error_abs_p99_m < 0.7 * map_only_p99_m
     assert flight.wall_s < 90.0
+    # on this 53 deg course ArduPilot's spherical metres (geodesy.ardupilot_metre_scale) turn a setpoint of true
+    # metres 0.12 deg off it, which the steering gain holds 0.11 m to the side: fly sends ArduPilot's metres
+    assert abs(float(np.median(read_flight_log(flight.log).cross_track_m))) < 0.03

@@ -73,6 +73,25 @@ class LocalFrame:
         return np.asarray(lat, float), np.asarray(lon, float)
 
 
+ARDUPILOT_EARTH_RADIUS_M = 6378100.0
+"""The sphere ArduPilot's ``Location`` maps lat/lon to metres on (AP_Common's LOCATION_SCALING_FACTOR, 1e-7 deg
+of it in metres, with ``longitude_scale`` = cos lat): the metres of its EKF's NED frame, its velocity setpoints and
+its reported velocities, and of SITL's physics."""
+
+
+def ardupilot_metre_scale(lat_deg: float) -> tuple[float, float]:
+    """ArduPilot's NED metres per true (WGS84) metre at ``lat_deg``, (east, north): its sphere against the
+    ellipsoid's prime-vertical and meridional radii (at 37 deg 0.99877 east, 1.00307 north; the equator 1.00000,
+    1.00674). A velocity in true metres sent unscaled flies 0.43 % x sin 2c / 2 off its course c (0.072 deg at
+    18 deg): a steady cross-track offset of 6.6 cm under the preview's steering gain, measured on SITL."""
+    phi = np.radians(float(lat_deg))
+    a, e2 = GEOD.a, GEOD.es
+    w = 1.0 - e2 * np.sin(phi) ** 2
+    prime_vertical = a / np.sqrt(w)
+    meridional = a * (1.0 - e2) / w ** 1.5
+    return float(ARDUPILOT_EARTH_RADIUS_M / prime_vertical), float(ARDUPILOT_EARTH_RADIUS_M / meridional)
+
+
 def distance_m(lat1_deg: ArrayLike, lon1_deg: ArrayLike, lat2_deg: ArrayLike, lon2_deg: ArrayLike) -> NDArray[np.float64]:
     """Geodesic distance on the WGS84 ellipsoid between point pairs, metres."""
     _, _, d = GEOD.inv(np.asarray(lon1_deg, float), np.asarray(lat1_deg, float),

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from terrafollow.errors import LinkError
+from terrafollow.geodesy import ardupilot_metre_scale
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, LIMIT_PARAMS
 from terrafollow.link.config import FlyConfig
 from terrafollow.link.mav import GUIDED, MAV_RESULT_NAMES, MODE_NAMES, Endpoint, command_long, mavlink, open_endpoint, param_name
@@ -156,10 +157,11 @@ class Session:
             tel.boot_ms = int(msg.time_boot_ms)
             tel.lat_deg, tel.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
             tel.amsl_alt_m, tel.relative_alt_m = msg.alt * 1e-3, msg.relative_alt * 1e-3
-            tel.v_ned_mps = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
+            tel.has_estimate = msg.lat != 0 or msg.lon != 0  # ArduPilot sends zeros before the EKF has a position
+            k_east, k_north = ardupilot_metre_scale(tel.lat_deg) if tel.has_estimate else (1.0, 1.0)
+            tel.v_ned_mps = (msg.vx * 0.01 / k_north, msg.vy * 0.01 / k_east, msg.vz * 0.01)   # true m/s
             tel.position_t = now
             tel.position_seq += 1
-            tel.has_estimate = msg.lat != 0 or msg.lon != 0  # ArduPilot sends zeros before the EKF has a position
             wall = time.monotonic()
             if self._clock_start.span_s < 2.0:
                 self._clock_start.add(wall, tel.boot_ms * 1e-3)

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from terrafollow.geodesy import ardupilot_metre_scale
 from terrafollow.link.limits import CommandLimits, LimitedCommand, limit_command
 from terrafollow.link.mav import encode_velocity
 from terrafollow.link.outcome import LoopTiming
@@ -60,8 +61,11 @@ class CommandStream:
         return self._late_s, work
 
     def send(self, v_east_mps: float, v_north_mps: float, v_up_mps: float) -> None:
+        """One setpoint of true (WGS84) m/s, sent in ArduPilot's NED metres (``geodesy.ardupilot_metre_scale``)."""
         s = self.session
-        s.ep.send(encode_velocity(s.ep, int(s.now() * 1000.0), v_north_mps, v_east_mps, -v_up_mps))
+        k_east, k_north = ardupilot_metre_scale(s.tel.lat_deg) if s.tel.has_estimate else (1.0, 1.0)
+        s.ep.send(encode_velocity(s.ep, int(s.now() * 1000.0), v_north_mps * k_north, v_east_mps * k_east,
+                                  -v_up_mps))
 
     def send_limited(self, v_east_mps: float, v_north_mps: float, v_up_mps: float, agl_m: float | None,
                      limits: CommandLimits) -> LimitedCommand:

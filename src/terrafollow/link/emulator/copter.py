@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrafollow.errors import TerrafollowError
-from terrafollow.geodesy import LocalFrame
+from terrafollow.geodesy import LocalFrame, ardupilot_metre_scale
 from terrafollow.link.autopilot import ARDUCOPTER_DEFAULTS, vehicle_params_from_autopilot
 from terrafollow.link.emulator.config import EmulatorConfig, GroundFunction
 from terrafollow.link.mav import COPTER_MODES
@@ -58,6 +58,7 @@ class EmulatedCopter:
         self._Multicopter = Multicopter
         self.config = config
         self.frame = LocalFrame(config.home_lat_deg, config.home_lon_deg)
+        self.metre_scale = ardupilot_metre_scale(config.home_lat_deg)   # (east, north) ArduPilot m per true m
         self._ground_fn = ground
         self._last_ground_m = float(config.home_alt_m)
         self._off_dem = False

@@ -121,4 +121,5 @@ class GuidedCommands:
             c.setpoint_t0 = c.t_s
             c.event("first velocity setpoint")
         c.last_setpoint_t = c.t_s
-        c.command_velocity(np.array([[msg.vy, msg.vx, -msg.vz]], dtype=float))
+        k_east, k_north = c.metre_scale   # the setpoint is in ArduPilot's NED metres, the model in true ones
+        c.command_velocity(np.array([[msg.vy / k_east, msg.vx / k_north, -msg.vz]], dtype=float))

@@ -178,10 +178,12 @@ class TelemetryStreams:
         alt = float(sensed.alt_m[0]) if not c.landed else float(pos[2])
         lat, lon = c.frame.to_geodetic(east, north)
         heading = math.degrees(math.atan2(vel[0], vel[1])) % 360.0 if math.hypot(vel[0], vel[1]) > 0.5 else 0.0
+        k_east, k_north = c.metre_scale   # reported in ArduPilot's NED metres
         return self.wire.mav.global_position_int_encode(
             self.boot_ms(), int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
             int(round(alt * 1000)), int(round((alt - c.home_enu[2]) * 1000)),
-            int(round(vel[1] * 100)), int(round(vel[0] * 100)), int(round(-vel[2] * 100)), int(heading * 100))
+            int(round(vel[1] * k_north * 100)), int(round(vel[0] * k_east * 100)), int(round(-vel[2] * 100)),
+            int(heading * 100))
 
     def send_due(self) -> None:
         """Queue every stream whose interval has passed, and a HEARTBEAT the copter asked for."""
