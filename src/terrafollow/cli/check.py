@@ -15,8 +15,8 @@ a warning within ``--min-clearance`` of it), and the downward rangefinder range 
 the map online.
 ``--wind SPEED,FROM_DEG[,TURB]`` checks the flight in that wind (docs/wind.md): each leg's reachable
 ground speed (the lean's, the drag acting on the airspeed, the crosswind compensated, the gusts' mean drag
-added), the legs it slows, the
-predicted flight time (the preview's plan made for the wind), and refuses a leg without headway.
+added), the legs it slows, the predicted flight time (the preview's plan made for the wind), and refuses a
+leg without headway.
 Exit 0: safe to fly (possibly with warnings); 1: refused; 2: bad input.
 """
 

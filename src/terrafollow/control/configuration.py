@@ -14,10 +14,10 @@
   ignores direction changes while lean-saturated, which waypoint steering relies on.
 - **Wind.** In a ``wind`` each leg's reachable ground speed is the lean's along its course
   (:mod:`~terrafollow.control.wind_speed`: the drag on the airspeed, the crosswind compensated, the gusts' mean
-  drag added), taken at the
-  leg's lowest altitude (the densest air, the slowest); the command there is at most ``WIND_SPEED_MARGIN`` of it.
-  The preview controller is given the wind and plans its speed sample by sample from it; the paper's controller
-  flies one speed, so it flies the slowest leg's. A leg without headway is for ``check`` to refuse.
+  drag added), taken at the leg's lowest altitude (the densest air, the slowest); the command there is at most
+  ``WIND_SPEED_MARGIN`` of it. The preview controller is given the wind and plans its speed sample by sample
+  from it; the paper's controller flies one speed, so it flies the slowest leg's. A leg without headway is for
+  ``check`` to refuse.
 
 Applying it twice gives the same configuration (``fly.json`` records the result, and
 ``replay --closed-loop`` configures it again).
@@ -71,8 +71,8 @@ def configure_flight(params: ControllerSpec, vehicle: VehicleParams, start_alt_a
                      leg_alts_amsl_m: Sequence[float] = ()) -> FlightConfiguration:
     """The configuration ``params`` fly on ``vehicle`` from ``start_alt_amsl_m`` (m AMSL, sets the air
     density of the lean-limited speed), within the hard limits given (m/s), in a ``wind`` (steady, and the
-    mean drag of its turbulence, which slows a vehicle at the lean) along legs of ``leg_courses_deg`` (deg from north) whose lowest
-    altitudes are ``leg_alts_amsl_m`` (m AMSL)."""
+    mean drag of its turbulence, which slows a vehicle at the lean) along legs of ``leg_courses_deg`` (deg from
+    north) whose lowest altitudes are ``leg_alts_amsl_m`` (m AMSL)."""
     if not 0 < speed_margin <= 1:
         raise ConfigurationError(f"speed margin must be in (0, 1], got {speed_margin!r}")
     if not math.isfinite(start_alt_amsl_m):
