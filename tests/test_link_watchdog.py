@@ -27,3 +27,36 @@ def test_a_long_climb_in_horizontal_stop_is_progress_a_hover_is_not():
     # then hovering in place, still in horizontal stop: stalled for as long as it hovers
     stalled = [dog.update(40.0 + ti, 5.0, 460.0, True) for ti in t]
     assert stalled[-1] == pytest.approx(t[-1] + 0.2, abs=0.3)
+
+
+def _fly_past(dog: ProgressWatchdog, speed_mps: float, tilt_deg: float, duration_s: float):
+    """Ticks of 0.2 s along a straight route at ``speed_mps`` leaning ``tilt_deg``: the first stop, or None."""
+    from terrafollow.link.session import Telemetry
+    from terrafollow.link.supervision import Sample
+
+    for t in np.arange(0.0, duration_s, 0.2):
+        tel = Telemetry(tilt_deg=tilt_deg, attitude_t=t - 0.3, position_t=t)
+        stop = dog.stalled(Sample(tel, t, 100.0 + speed_mps * t, 0.0, 200.0, 150.0, 0.0), 1, False)
+        if stop is not None:
+            return t, stop
+    return None
+
+
+def test_at_the_lean_limit_the_watchdog_waits_for_the_headway_check_asks_and_names_the_wind():
+    """A gust front beyond the plan: leaning at ANGLE_MAX (30 deg) and crawling at 0.6 m/s (> MIN_HEADWAY_MPS 0.5)
+    the flight goes on where the 8 s bound would stop it; blown back at the limit it stops after the headway bound
+    (10 m at 0.5 m/s + the 1 s hold) saying why; a vehicle upright and still (stuck) stops at the 8 s bound."""
+    from terrafollow.link.watchdog import headway_bound_s
+
+    route = Route(np.array([[0.0, 0.0], [1000.0, 0.0]]))
+    bound, lean_bound = progress_bound_s(10.0, 2.5, 1.0), headway_bound_s(1.0)
+    assert lean_bound == pytest.approx(21.0)
+    assert _fly_past(ProgressWatchdog(route, bound, 30.0, lean_bound), 0.6, 29.9, 120.0) is None
+    t, stop = _fly_past(ProgressWatchdog(route, bound, 30.0, lean_bound), -1.0, 30.0, 120.0)
+    assert t == pytest.approx(lean_bound, abs=0.3)
+    assert "no headway at the lean limit" in stop.reason and "-1.0 m/s" in stop.reason, stop.reason
+    t, stop = _fly_past(ProgressWatchdog(route, bound, 30.0, lean_bound), 0.0, 3.0, 120.0)
+    assert t == pytest.approx(bound, abs=0.3) and stop.reason.startswith("no progress")
+    # without ANGLE_MAX (AUTO, or --progress-timeout) the lean changes nothing: the crawl is stopped at the bound
+    t, _ = _fly_past(ProgressWatchdog(route, bound), 0.6, 30.0, 120.0)
+    assert t == pytest.approx(bound, abs=0.3)

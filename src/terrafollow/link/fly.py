@@ -52,7 +52,13 @@ from terrafollow.link.streaming import CommandStream
 from terrafollow.link.supervision import SafetyStop, Sample, Supervisor, check_pilot
 from terrafollow.link.takeoff import enter_flight, land
 from terrafollow.link.status import Status, StatusDisplay
-from terrafollow.link.watchdog import PROGRESS_STEP_M, ProgressWatchdog, along_route_m, progress_bound_s
+from terrafollow.link.watchdog import (
+    PROGRESS_STEP_M,
+    ProgressWatchdog,
+    along_route_m,
+    headway_bound_s,
+    progress_bound_s,
+)
 from terrafollow.link.wind import WIND_PARAMS, WindLink, estimates_wind
 from terrafollow.vehicle.params import VehicleParams
 from terrafollow.vehicle.profiles import assumed_vehicle_note, vehicle_profile
@@ -335,7 +341,8 @@ class _Flight:
     def _control_loop(self) -> None:
         ctrl = self.ctrl
         sup = self.supervisor = Supervisor(self.config, self.terrain, self.frame, self.vehicle, self.reach_mps)
-        watchdog = ProgressWatchdog(self.route, self._progress_bound_s())
+        lean_bound = None if self.config.progress_timeout_s is not None else headway_bound_s(self.config.telemetry_hold_s)
+        watchdog = ProgressWatchdog(self.route, self._progress_bound_s(), self.vehicle.angle_max_deg, lean_bound)
         sup.checks += [watchdog.ground_contact, watchdog.on_ground, AltitudeCrossCheck().check]
         sup.command_checks.append(watchdog.no_progress)
         retarget = self._retargeter()
@@ -351,7 +358,8 @@ class _Flight:
         t0 = stream.start()
         self.out(f"following the mission: {self.mission.length_m:.0f} m at up to {self.speed_mps:.1f} m/s, "
                  f"{float(np.max(np.asarray(self.controller_params.target_agl_m))):g} m above ground; "
-                 f"safety stop after {watchdog.bound_s:.0f} s without progress")
+                 f"safety stop after {watchdog.bound_s:.0f} s without progress"
+                 + (f" ({watchdog.lean_bound_s:.0f} s at the lean limit)" if watchdog.lean_bound_s is not None else ""))
         while True:
             w_start = stream.wait_tick()
             s.pump()

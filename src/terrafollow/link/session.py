@@ -71,6 +71,8 @@ class Telemetry:
     gnss_alt_m: float = math.nan     # GPS_RAW_INT's altitude (MSL), the receiver's own, not the EKF's
     gnss_v_acc_m: float = math.nan   # its vertical accuracy (NaN: not reported)
     gnss_seq: int = 0
+    tilt_deg: float = math.nan       # ATTITUDE's lean from the vertical, deg: at ANGLE_MAX the vehicle can do no more
+    attitude_t: float = -math.inf
 
 
 class _ClockFit:
@@ -171,6 +173,9 @@ class Session:
                 v_acc = getattr(msg, "v_acc", 0)
                 tel.gnss_v_acc_m = v_acc * 1e-3 if 0 < v_acc < 2**32 - 1 else math.nan
                 tel.gnss_seq += 1
+        elif kind == "ATTITUDE":
+            tilt = math.cos(msg.roll) * math.cos(msg.pitch)
+            tel.tilt_deg, tel.attitude_t = math.degrees(math.acos(min(max(tilt, -1.0), 1.0))), now
         elif kind == "SYS_STATUS":
             tel.battery_pct = int(msg.battery_remaining)
             tel.voltage_v = msg.voltage_battery * 1e-3 if msg.voltage_battery != 0xFFFF else math.nan
@@ -268,12 +273,14 @@ class Session:
             self.set_params(set_params)
 
     def request_telemetry(self) -> None:
-        """GLOBAL_POSITION_INT at ``telemetry_rate_hz``, SYS_STATUS and EXTENDED_SYS_STATE (landed
-        state) at 2 Hz, GPS_RAW_INT (the fix type, the receiver's altitude) at 5 Hz; wait for positions."""
+        """GLOBAL_POSITION_INT at ``telemetry_rate_hz``, SYS_STATUS, EXTENDED_SYS_STATE (landed state) and
+        ATTITUDE (the lean, for the watchdog) at 2 Hz, GPS_RAW_INT (the fix type, the receiver's altitude) at
+        5 Hz; wait for positions."""
         cfg = self.config
         self.stream(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0 / cfg.telemetry_rate_hz)
         self.stream(mavlink.MAVLINK_MSG_ID_SYS_STATUS, 0.5)
         self.stream(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0.5)
+        self.stream(mavlink.MAVLINK_MSG_ID_ATTITUDE, 0.5)
         self.stream(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 0.2)
         if not self.wait(lambda: self.tel.position_seq >= 3, 5.0):
             raise LinkError("no GLOBAL_POSITION_INT telemetry after requesting it at "

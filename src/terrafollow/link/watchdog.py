@@ -9,7 +9,10 @@ safety stop with its own reason:
   ``FlyConfig.progress_timeout_s``). While the controller stops horizontally to climb or descend
   (its vertical stop rule), a change of altitude by ``PROGRESS_STEP_ALT_M`` is progress too; within
   ``PROGRESS_STEP_M`` of the route's end there is nothing left to progress along (AUTO brakes onto
-  its last waypoint, holds there or turns for the plan's RTL);
+  its last waypoint, holds there or turns for the plan's RTL). A vehicle leaning at ANGLE_MAX (ATTITUDE)
+  is not stuck but flying into a wind stronger than planned (a gust front: on SITL a 9 m/s headwind left
+  1.2 m/s of the 4.1 commanded, at 30.0 deg): it goes on while it makes ``MIN_HEADWAY_MPS``, the headway
+  ``check`` asks of a forecast wind (:func:`headway_bound_s`), and then stops saying so;
 - **on the ground**: EXTENDED_SYS_STATE reports MAV_LANDED_STATE_ON_GROUND (ArduCopter's land
   detector) after following began; then LAND, which disarms a vehicle on the ground;
 - **ground contact**: a STATUSTEXT announcing a crash or ground contact (SITL's "SIM Hit ground",
@@ -27,6 +30,7 @@ import re
 import numpy as np
 
 from terrafollow.control import Command, Route
+from terrafollow.control.wind_speed import MIN_HEADWAY_MPS
 from terrafollow.link.mav import mavlink
 from terrafollow.link.supervision import Sample, SafetyStop
 
@@ -37,6 +41,11 @@ PROGRESS_STEP_ALT_M = 2.0
 STALL_FACTOR = 3.0
 """How many times slower than commanded the vehicle may cover ``PROGRESS_STEP_M`` (corners, wind)."""
 
+LEAN_LIMIT_MARGIN_DEG = 1.5
+"""A tilt within this of ANGLE_MAX is the lean limit (SITL holds 30.0 deg at ANGLE_MAX 30 into a wind beyond it)."""
+ATTITUDE_MATCH_S = 1.0
+"""An ATTITUDE older than this at the position's time says nothing of the lean."""
+
 GROUND_CONTACT_TEXT = re.compile(r"hit ground|crash|thrust loss|parachute", re.IGNORECASE)
 
 
@@ -45,6 +54,12 @@ def progress_bound_s(speed_mps: float, accel_mps2: float, telemetry_hold_s: floa
     commanded speed, plus accelerating to it from a standstill (``speed / WPNAV_ACCEL``) and one
     telemetry hold (after which the vehicle starts again from rest). 8 s at 10 m/s and 2.5 m/s/s."""
     return STALL_FACTOR * PROGRESS_STEP_M / speed_mps + speed_mps / accel_mps2 + telemetry_hold_s
+
+
+def headway_bound_s(telemetry_hold_s: float) -> float:
+    """How long a vehicle at its lean limit may take for ``PROGRESS_STEP_M``, s: at ``MIN_HEADWAY_MPS`` (the
+    slowest ground speed ``check`` lets a forecast wind leave), plus one telemetry hold. 21 s with a 1 s hold."""
+    return PROGRESS_STEP_M / MIN_HEADWAY_MPS + telemetry_hold_s
 
 
 def along_route_m(route: Route, target: int, east_m: float, north_m: float) -> float:
@@ -61,11 +76,18 @@ def along_route_m(route: Route, target: int, east_m: float, north_m: float) -> f
 
 class ProgressWatchdog:
     """The three checks above; ``no_progress`` is a ``Supervisor.command_checks`` entry, ``on_ground``
-    and ``ground_contact`` are ``Supervisor.checks`` entries. ``bound_s``: the no-progress bound, s."""
+    and ``ground_contact`` are ``Supervisor.checks`` entries. ``bound_s``: the no-progress bound, s;
+    ``angle_max_deg`` (ANGLE_MAX) and ``lean_bound_s`` (:func:`headway_bound_s`), if given: the bound while the
+    vehicle leaned at the limit for most of the time without progress."""
 
-    def __init__(self, route: Route, bound_s: float) -> None:
+    def __init__(self, route: Route, bound_s: float, angle_max_deg: float | None = None,
+                 lean_bound_s: float | None = None) -> None:
         self.route = route
         self.bound_s = float(bound_s)
+        self.angle_max_deg = angle_max_deg
+        self.lean_bound_s = None if lean_bound_s is None else max(float(lean_bound_s), self.bound_s)
+        self._ticks = self._lean_ticks = 0  # ticks since the last progress, and those at the lean limit
+        self._tilt_deg = math.nan
         self._start: float | None = None  # session clock (``Session.now``) when following began
         self._texts_seen: int | None = None
         self._best_m = -math.inf
@@ -87,6 +109,7 @@ class ProgressWatchdog:
         if t_s - self._last_s > 0.5 * self.bound_s and math.isfinite(self._last_s):
             self._since_s = max(self._since_s, t_s)
         self._last_s = t_s
+        since = self._since_s
         if not math.isfinite(self._best_m):
             self._best_m, self._alt_m, self._since_s = along_m, alt_m, t_s + self._grace_s
             self._grace_s = 0.0
@@ -94,7 +117,17 @@ class ProgressWatchdog:
             self._best_m, self._alt_m, self._since_s = along_m, alt_m, max(t_s, self._since_s)
         elif vertical_phase and abs(alt_m - self._alt_m) >= PROGRESS_STEP_ALT_M:
             self._alt_m, self._since_s = alt_m, t_s
+        if self._since_s != since:
+            self._ticks = self._lean_ticks = 0
         return t_s - self._since_s
+
+    def lean(self, tilt_deg: float) -> None:
+        """Take this tick's tilt (deg, NaN unknown): counted at the lean limit within ``LEAN_LIMIT_MARGIN_DEG``
+        of ``angle_max_deg``."""
+        self._ticks += 1
+        self._tilt_deg = tilt_deg
+        if self.angle_max_deg is not None and tilt_deg >= self.angle_max_deg - LEAN_LIMIT_MARGIN_DEG:
+            self._lean_ticks += 1
 
     def no_progress(self, s: Sample, command: Command) -> SafetyStop | None:
         """GUIDED: the controller's target waypoint and horizontal stop."""
@@ -109,7 +142,15 @@ class ProgressWatchdog:
             # plan's RTL is not a stall (the ground checks still watch it)
             self._since_s = s.t_s
         stalled_s = self.update(s.t_s, along, s.alt_m, vertical_phase)
-        if stalled_s > self.bound_s:
+        tel = s.tel
+        self.lean(tel.tilt_deg if abs(tel.attitude_t - tel.position_t) <= ATTITUDE_MATCH_S else math.nan)
+        leaning = self.lean_bound_s is not None and 2 * self._lean_ticks > self._ticks
+        if leaning and stalled_s > self.lean_bound_s:
+            speed = (along - self._best_m) / stalled_s
+            return SafetyStop(f"no headway at the lean limit: {speed:+.1f} m/s along the route over {stalled_s:.0f} s, "
+                              f"leaning {self._tilt_deg:.0f} deg (ANGLE_MAX {self.angle_max_deg:g}): a wind beyond the "
+                              f"vehicle's reach ({max(along, 0.0):.0f} m of {self.route.length_m:.0f} m flown)", s.ground_m)
+        if stalled_s > self.bound_s and not leaning:
             return SafetyStop(f"no progress along the route for {stalled_s:.0f} s (bound {self.bound_s:.0f} s; "
                               f"{max(along, 0.0):.0f} m of {self.route.length_m:.0f} m flown)", s.ground_m)
         return None
