@@ -130,12 +130,24 @@ def add_wind_argument(parser: argparse.ArgumentParser, what: str = "flies in",
                              f"1-sigma of turbulence (SITL's SIM_WIND_SPD/DIR/TURB){planned}; default still air")
 
 
-def wind_from_args(args: argparse.Namespace) -> Wind | None:
-    """The ``--wind`` given (:func:`add_wind_argument`), None for still air or where the command has no such option."""
-    from terrafollow.vehicle.wind import wind_from_text
+def add_gust_front_argument(parser: argparse.ArgumentParser) -> None:
+    """``--gust-front AT_S,SPEED,FROM_DEG``: the steady wind changing in flight (beside :func:`add_wind_argument`)."""
+    parser.add_argument("--gust-front", metavar="AT_S,SPEED,FROM_DEG", default=None,
+                        help="at AT_S s of the flight the steady wind becomes SPEED m/s blowing from FROM_DEG (a gust "
+                             "front, as SIM_WIND_SPD/DIR set on SITL in flight; the turbulence goes on); the controller "
+                             "plans for the wind before it (--wind, default still air): docs/wind.md")
 
-    text = getattr(args, "wind", None)
-    return None if text is None else wind_from_text(text)
+
+def wind_from_args(args: argparse.Namespace) -> Wind | None:
+    """The ``--wind`` given (:func:`add_wind_argument`) with the ``--gust-front``, if any
+    (:func:`add_gust_front_argument`), None for still air or where the command has no such option."""
+    from terrafollow.vehicle.wind import Wind, front_from_text, wind_from_text
+
+    text, front = getattr(args, "wind", None), getattr(args, "gust_front", None)
+    wind = None if text is None else wind_from_text(text)
+    if front is None:
+        return wind
+    return replace(wind if wind is not None else Wind(0.0, 0.0), front=front_from_text(front))
 
 
 def mission_from_args(args: argparse.Namespace, builtin_dem: bool) -> Mission:

@@ -14,7 +14,8 @@ e.g. a ``terrafollow dem derive`` variant, or the lidar DSM under a DTM map): lo
 the AGL above the world (the truth) beside the AGL above the map; default: the map is the world.
 ``--wind SPEED,FROM_DEG[,TURB]`` flies in a steady wind blowing from FROM_DEG (as SITL's SIM_WIND_SPD,
 SIM_WIND_DIR, SIM_WIND_TURB; docs/vehicle-model.md, "Wind"); the controller plans its speed for its steady
-part, as ``check --wind`` and ``fly --wind`` (docs/wind.md).
+part, as ``check --wind`` and ``fly --wind`` (docs/wind.md). ``--gust-front AT_S,SPEED,FROM_DEG`` changes the
+steady wind at AT_S s of the flight, unplanned (docs/wind.md, "A gust front").
 Exit 0 when the mission completed without touching the ground (the world's), 1 otherwise.
 """
 
@@ -28,7 +29,13 @@ from dataclasses import asdict
 from pathlib import Path
 
 from terrafollow import __version__
-from terrafollow.cli._options import add_flight_arguments, add_wind_argument, open_flight, wind_from_args
+from terrafollow.cli._options import (
+    add_flight_arguments,
+    add_gust_front_argument,
+    add_wind_argument,
+    open_flight,
+    wind_from_args,
+)
 from terrafollow.errors import ConfigurationError
 
 
@@ -44,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a downward rangefinder measuring the world into the controller's observation and the "
                         "log's range_m: lidarlite-v3, sf11c, tfmini, or a range and 1-sigma noise in m")
     add_wind_argument(p)
+    add_gust_front_argument(p)
     p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output folder (%(default)s)")
     p.add_argument("--compare", action="store_true", help="also fly without adjustment (altitude held from take-off)")
     p.add_argument("--ceiling", type=float, default=120.0, metavar="M", help="legal ceiling, m AGL (%(default)s)")
@@ -75,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     rangefinder = None if args.rangefinder is None else rangefinder_from_text(args.rangefinder)
     wind = wind_from_args(args)
-    for given, option in ((rangefinder, "--rangefinder"), (wind, "--wind")):
+    for given, option in ((rangefinder, "--rangefinder"), (wind, "--wind/--gust-front")):
         if given is not None and args.auto is not None:
             raise ConfigurationError(f"{option} flies with the terrain-following controller, not --auto")
     terrain, setup = open_flight(args)

@@ -98,7 +98,8 @@ def configure_flight(params: ControllerSpec, vehicle: VehicleParams, start_alt_a
         legs = leg_speeds(vehicle, wind, leg_courses_deg, leg_alts_amsl_m, speed)
         notes.extend(_wind_notes(wind, legs, speed))
         if params.name == "preview":
-            changes_wind: dict[str, object] = {"wind": replace(wind, turbulence_mps=0.0)}
+            # the steady part known before take-off: a gust front (Wind.front) is not forecast
+            changes_wind: dict[str, object] = {"wind": replace(wind, turbulence_mps=0.0, front=None)}
         else:
             slowest = min((leg.speed_mps for leg in legs if leg.headway), default=speed)   # check refuses the rest
             if slowest < speed:

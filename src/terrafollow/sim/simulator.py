@@ -246,8 +246,10 @@ def simulate_batch(
                 f"or a void (lat {float(lat):.6f}, lon {float(lon):.6f}); run `terrafollow check` first")
         rows["ground_m"] = under
         rows["agl_m"] = rows["alt_m"] - under
-        rows["wind_speed_mps"] = np.full(under.shape, 0.0 if wind is None else wind.speed_mps)
-        rows["wind_from_deg"] = np.full(under.shape, 0.0 if wind is None else wind.from_deg)
+        if wind is None:
+            rows["wind_speed_mps"], rows["wind_from_deg"] = np.zeros(under.shape), np.zeros(under.shape)
+        else:  # the steady wind in force at each row (a gust front changes it)
+            rows["wind_speed_mps"], rows["wind_from_deg"] = wind.steady_at(rows["t_s"])
         world_under.add(rows)
         acc.add(rows)
         acc_world.add({**rows, "agl_m": rows["world_agl_m"]})
