@@ -5,14 +5,13 @@ the reason, and SITL's truth (DataFlash SIM against the DEM) never comes near th
 from __future__ import annotations
 
 import csv
-import time
 
 import numpy as np
 import pytest
 
 from conftest import shared_file
 from terrafollow.replay.records import read_messages
-from terrafollow.sitl import find_sitl, fly_on_sitl
+from terrafollow.sitl import ParamInFlight, find_sitl, fly_on_sitl
 from terrafollow.terrain import Terrain
 
 pytestmark = [pytest.mark.sitl, pytest.mark.shared_data,
@@ -26,34 +25,10 @@ AGL_M = 40.0
 FAULT_ROW = 250  # fly log rows (0.2 s): 50 s into the slope's climb
 
 
-def _rows(path) -> int:
-    try:
-        return path.read_text().count("\n") - 1
-    except FileNotFoundError:
-        return 0
-
-
 def _fly_with_fault(tmp_path, name: str, value: float):
-    from pymavlink import mavutil
-
     dem = [shared_file("dem", "N39W001.hgt")]
     mission = shared_file("sitl", "calicanto_slope_paper_L8", "calicanto_slope.kml")
-    at = {}
-
-    def fault(sitl, proc):
-        while _rows(tmp_path / "fly.csv") < FAULT_ROW and proc.poll() is None:
-            time.sleep(0.02)
-        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.port + 2}", source_system=250)
-        gcs.wait_heartbeat(timeout=10)
-        for _ in range(5):  # until the autopilot confirms it
-            gcs.mav.param_set_send(gcs.target_system, gcs.target_component, name.encode(), value,
-                                   mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-            ack = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
-            if ack is not None and ack.param_id.startswith(name) and abs(ack.param_value - value) < 1e-6:
-                break
-        at["row"] = _rows(tmp_path / "fly.csv")
-        gcs.close()
-
+    fault = ParamInFlight(tmp_path / "fly.csv", FAULT_ROW, name, value)
     flight = fly_on_sitl(dem, mission, tmp_path, ["--agl", f"{AGL_M:g}", "--controller", "preview", "--no-report"],
                          speedup=SPEEDUP, during=fault, timeout_s=240)
     with open(flight.log, newline="") as fh:
@@ -63,7 +38,7 @@ def _fly_with_fault(tmp_path, name: str, value: float):
     t = sim["TimeUS"] * 1e-6
     with Terrain.open([str(d) for d in dem]) as terrain:
         true_agl = sim["Alt"] - terrain.heights_m(sim["Lat"], sim["Lng"])
-    after = t >= boot_s[at["row"]]
+    after = t >= boot_s[fault.set_row]
     return flight, rows, boot_s, t[after], true_agl[after], sim["Alt"][after]
 
 

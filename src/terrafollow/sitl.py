@@ -281,6 +281,40 @@ class SitlFlight:
             return None
 
 
+class ParamInFlight:
+    """A ``during`` for :func:`fly_on_sitl`: once fly's log ``log`` has ``row`` rows (0.2 s each), PARAM_SET
+    ``name`` to ``value`` from a second ground station on SITL's serial 2 (port + 2), as a fault or the weather
+    comes in flight, until the autopilot confirms it; ``set_row`` is the log's rows then."""
+
+    def __init__(self, log: Path, row: int, name: str, value: float) -> None:
+        self.log, self.row, self.name, self.value = Path(log), int(row), name, float(value)
+        self.set_row: int | None = None
+
+    def _rows(self) -> int:
+        try:
+            return self.log.read_text().count("\n") - 1
+        except FileNotFoundError:
+            return 0
+
+    def __call__(self, sitl: Sitl, proc: subprocess.Popen) -> None:
+        from pymavlink import mavutil
+
+        while self._rows() < self.row and proc.poll() is None:
+            time.sleep(0.02)
+        gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.port + 2}", source_system=250)
+        try:
+            gcs.wait_heartbeat(timeout=10)
+            for _ in range(5):
+                gcs.mav.param_set_send(gcs.target_system, gcs.target_component, self.name.encode(), self.value,
+                                       mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+                ack = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
+                if ack is not None and ack.param_id.startswith(self.name) and abs(ack.param_value - self.value) < 1e-6:
+                    break
+            self.set_row = self._rows()
+        finally:
+            gcs.close()
+
+
 def fly_on_sitl(dem: Sequence[str | Path], mission: str | Path, out: str | Path, fly_args: Sequence[str] = (), *,
                 speedup: float = 1.0, params: dict[str, float] | None = None,
                 home: tuple[float, float, float, float] | None = None, terrain_dir: Path | None = None,
