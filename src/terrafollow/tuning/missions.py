@@ -189,7 +189,7 @@ class MissionSetup:
     seed: int = 0
     replicates: int = 4
     controller: str = "paper"
-    wind: Wind | None = None  # the air every mission is flown in; the preview plans its speed for its steady part
+    wind: Wind | None = None  # the air every mission is flown in; the preview plans its speed for it
 
     def __post_init__(self) -> None:
         if self.controller not in TUNED:
