@@ -329,3 +329,22 @@ def test_replay_refuses_a_recorded_wind_or_vehicle_it_cannot_read_naming_the_fil
                      {"vehicle": {"propeller_colour": "red"}}):
         with pytest.raises(ConfigurationError, match="fly.json: its recorded vehicle or wind"):
             _recorded_vehicle_and_wind(settings, path)
+
+
+@pytest.mark.shared_data
+def test_a_dataflash_log_cut_mid_cycle_replays_on_the_samples_all_axes_have(tmp_path):
+    """An autopilot stopped while writing leaves one position-controller axis a row short (a SITL log
+    ended PSCN 7369 rows, PSCE 7368): the record is the samples every axis has."""
+    import gzip
+    import shutil
+
+    folder = shared_file("sitl", "calicanto_slope_paper_L8", "autopilot")
+    cut = tmp_path / "autopilot"
+    shutil.copytree(folder, cut)
+    with gzip.open(folder / "PSCE.csv.gz", "rt") as fh:
+        lines = fh.readlines()
+    with gzip.open(cut / "PSCE.csv.gz", "wt") as fh:
+        fh.writelines(lines[:-1])
+    whole, short = read_record(dataflash=folder), read_record(dataflash=cut)
+    assert short.position_m.shape[0] == whole.position_m.shape[0] - 1
+    np.testing.assert_array_equal(short.position_m, whole.position_m[:-1])

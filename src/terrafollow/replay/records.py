@@ -20,6 +20,7 @@ near sea level). A log that tells neither keeps the height above home and says s
 from __future__ import annotations
 
 import csv
+import functools
 import gzip
 import math
 from dataclasses import dataclass
@@ -205,6 +206,13 @@ def _local(lat: Array, lon: Array, lat0: float, lon0: float) -> tuple[Array, Arr
     return LocalFrame(lat0, lon0).to_local(lat, lon)
 
 
+def _same_samples(*tables: dict[str, Array]) -> tuple[dict[str, Array], ...]:
+    """The rows of each table at the times all of them have: the position controller logs its north, east and
+    down axes in one cycle, but a log cut mid-cycle (the autopilot stopped) ends one axis short."""
+    common = functools.reduce(np.intersect1d, [t["TimeUS"] for t in tables])
+    return tuple({k: np.asarray(v)[np.isin(t["TimeUS"], common)] for k, v in t.items()} for t in tables)
+
+
 def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = None) -> FlightRecord:
     """A :class:`FlightRecord` from a DataFlash log (exact) and/or a .tlog (latency, or everything alone)."""
     if tlog is None and dataflash is None:
@@ -214,7 +222,7 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
         gpi, sp = _telemetry(Path(tlog))
     if dataflash is not None:
         df = read_dataflash(dataflash)
-        g, n, e, d = df["GUIP"], df["PSCN"], df["PSCE"], df["PSCD"]
+        g, n, e, d = df["GUIP"], *_same_samples(df["PSCN"], df["PSCE"], df["PSCD"])
         cmd_t = g["TimeUS"] * 1e-6
         cmd = np.column_stack([g["vY"], g["vX"], g["vZ"]])  # GUIP velocity is north/east/up, m/s
         latency = np.full(cmd_t.shape, math.nan)
