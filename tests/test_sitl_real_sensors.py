@@ -50,8 +50,10 @@ def test_the_default_profile_is_sitl_with_real_sensors(tmp_path):
     print(f"{flight.wall_s:.0f} s wall; {e}; receiver std {receiver_std_m:.3f} m")
     # altitude: 0.030-0.053 m (profile 0.04) in six flights with this barometer, 0.028-0.032 m with none
     assert e.alt_std_m == pytest.approx(profile.baro_noise_m, abs=0.02)
-    # lag: -0.052..-0.029 s in eleven flights (the estimate leads SITL's logged truth), the profile 0
-    assert e.alt_lag_s == pytest.approx(profile.sensing_delay_s + profile.sensing_lag_s, abs=0.06)
+    # lag: -0.052..-0.029 s in eleven flights: the estimate leads SITL's logged truth (the EKF takes the
+    # barometer EK3_HGT_DELAY 60 ms late, SITL's has no delay), the profile 0; never the 0.1 s trail once assumed
+    assert profile.sensing_delay_s + profile.sensing_lag_s == 0.0
+    assert -0.1 <= e.alt_lag_s <= 0.05
     # position: the EKF passes the receiver's error on (92-98 % of its std in three flights, 0.98 in this one's
     # first run), adding 0.02 m of its own: a profile's GNSS figure is its receiver's
     assert e.horizontal_std_m == pytest.approx(receiver_std_m, rel=0.12)
