@@ -348,3 +348,14 @@ def test_a_dataflash_log_cut_mid_cycle_replays_on_the_samples_all_axes_have(tmp_
     whole, short = read_record(dataflash=folder), read_record(dataflash=cut)
     assert short.position_m.shape[0] == whole.position_m.shape[0] - 1
     np.testing.assert_array_equal(short.position_m, whole.position_m[:-1])
+
+
+def test_the_logs_setpoints_are_matched_by_their_velocities_not_their_timing():
+    """A 5 Hz stream is as steady against its telemetry at any offset; the DataFlash log's setpoint i is the
+    tlog's k + i where their velocities agree (a SITL flight's logs were off by 2 setpoints: latencies of -0.35 s)."""
+    from terrafollow.replay.records import _align
+
+    rng = np.random.default_rng(3)
+    sent = np.cumsum(rng.normal(0.0, 0.05, (600, 3)), axis=0)
+    assert _align(sent[7:500], sent) == 7
+    assert _align(sent[7:500] + 0.5, sent) is None   # no offset holds the same commands: unknown, not a guess

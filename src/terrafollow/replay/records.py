@@ -228,7 +228,7 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
         latency = np.full(cmd_t.shape, math.nan)
         if gpi is not None:  # each setpoint's telemetry sample time, matched in order
             obs_boot = gpi[sp[:, 1].astype(int), 0]
-            k = _align(cmd_t, obs_boot)
+            k = _align(cmd, sp[:, 2:5])
             if k is not None:
                 latency = cmd_t - obs_boot[k:k + cmd_t.size] + LINK_MIN_S / 2
         t = n["TimeUS"] * 1e-6
@@ -266,15 +266,23 @@ def read_record(tlog: str | Path | None = None, dataflash: str | Path | None = N
                         desired_position_m=pos_d, telemetry_interval_s=interval, source=source, up_datum=datum)
 
 
-def _align(cmd_t: Array, obs_boot: Array) -> int | None:
-    """Offset k such that setpoint i of the DataFlash log is setpoint k + i of the tlog (steadiest delay)."""
-    n = cmd_t.size
-    best: tuple[float, int] | None = None
-    for k in range(0, obs_boot.size - n + 1):
-        spread = float(np.std(cmd_t - obs_boot[k:k + n]))
-        if best is None or spread < best[0]:
-            best = (spread, k)
-    return None if best is None or best[0] > 0.1 else best[1]
+def _align(cmd: Array, sent: Array) -> int | None:
+    """Offset k such that setpoint i of the DataFlash log (``cmd`` (N, 3) m/s) is setpoint k + i of the tlog
+    (``sent`` (M, 3)): the one at which the most velocities are the same (9 in 10 at least). A steady stream's
+    delay is as steady at any offset, so the timing alone does not tell (a flight's logs were off by 2 ticks)."""
+    n = cmd.shape[0]
+    last = sent.shape[0] - n
+    if n == 0 or last < 0:
+        return None
+    # the offsets at which a few setpoints spread over the flight find their own velocity
+    anchors = np.unique(np.linspace(0, n - 1, 8).astype(np.int64))
+    ks = np.unique(np.concatenate([np.flatnonzero(np.max(np.abs(sent - cmd[i]), axis=1) < 1e-3) - i for i in anchors]))
+    best: tuple[int, int] | None = None
+    for k in ks[(ks >= 0) & (ks <= last)]:
+        same = int(np.count_nonzero(np.max(np.abs(sent[k:k + n] - cmd), axis=1) < 1e-3))
+        if best is None or same > best[0]:
+            best = (same, int(k))
+    return None if best is None or best[0] < 0.9 * n else best[1]
 
 
 def _clock_offset(boot_s: Array, wall_s: Array) -> float:
