@@ -24,13 +24,14 @@ pytestmark = [pytest.mark.sitl, pytest.mark.shared_data,
 SPEEDUP = 10.0
 AGL_M = 40.0
 FRONT_ROW = 250  # fly log rows (0.2 s): 50 s into the slope's climb, 440 m along it
+LATE_FRONT_ROW = 450  # 90 s in, ~800 m along: the crawl that follows a front the vehicle can fly takes ~2 min
 HELD_M = 2.0     # the height holds within this of the wanted AGL (the model's bound, tests/test_gust_front.py)
 
 
-def _fly_into_front(tmp_path, speed_mps: float):
+def _fly_into_front(tmp_path, speed_mps: float, row: int = FRONT_ROW):
     dem = [shared_file("dem", "N39W001.hgt")]
     mission = shared_file("sitl", "calicanto_slope_paper_L8", "calicanto_slope.kml")
-    front = ParamInFlight(tmp_path / "fly.csv", FRONT_ROW, "SIM_WIND_SPD", speed_mps)
+    front = ParamInFlight(tmp_path / "fly.csv", row, "SIM_WIND_SPD", speed_mps)
     flight = fly_on_sitl(dem, mission, tmp_path, ["--agl", f"{AGL_M:g}", "--controller", "preview", "--no-report"],
                          speedup=SPEEDUP, params={"SIM_WIND_SPD": 0.0, "SIM_WIND_DIR": 0.0, "SIM_WIND_T": 1},
                          during=front, timeout_s=400)
@@ -47,8 +48,8 @@ def _fly_into_front(tmp_path, speed_mps: float):
 def test_into_a_headwind_front_it_can_fly_the_flight_goes_on_at_the_lean_limit(tmp_path):
     """9 m/s: the ground speed falls from 8.9 m/s to the ~1.2 m/s the lean leaves (the 8 s no-progress bound would
     have stopped it: measured, 121 s into the flight); at the lean limit the watchdog waits for MIN_HEADWAY_MPS
-    (0.5 m/s), and the flight completes the remaining ~500 m; the height holds within 2 m of 40."""
-    flight, rows, front, agl = _fly_into_front(tmp_path, 9.0)
+    (0.5 m/s), and the flight completes the remaining ~150 m; the height holds within 2 m of 40."""
+    flight, rows, front, agl = _fly_into_front(tmp_path, 9.0, LATE_FRONT_ROW)
     assert flight.exit_code == 0, flight.output[-2000:]
     assert "mission complete" in flight.output and "SAFETY STOP" not in flight.output
     speed = np.array([np.hypot(float(r["v_east_mps"]), float(r["v_north_mps"])) for r in rows[front + 50:-25]])
