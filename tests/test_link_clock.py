@@ -1,4 +1,4 @@
-"""``fly``'s view of the autopilot's clock: the speed-up check at the start, the rate over the flight."""
+"""``fly``'s view of the autopilot's clock (the speed-up check at the start, the rate over the flight) and its streams."""
 
 from __future__ import annotations
 
@@ -49,3 +49,19 @@ def test_a_simulator_that_falls_behind_is_measured_over_the_whole_flight(monkeyp
     assert abs(s.speedup_measured() - 10.0) < 0.01
     assert 9.0 < s.clock_rate() < 9.2
     assert _session(monkeypatch, 10.0, [0.0, 0.3, 0.6], [0.0, 3.0, 6.0]).clock_rate() is None  # under 1 wall s
+
+
+def test_a_stream_another_component_asked_faster_is_not_slowed():
+    """The autopilot keeps one interval per message, the last set: the watchdog's 2 Hz ATTITUDE after the
+    rangefinder's 20 Hz would leave the rangefinder's readings without an attitude near them."""
+    from terrafollow.link.mav import mavlink
+
+    session = Session(FlyConfig(connect="-", controller=ControllerParams()), out=lambda _: None)
+    sent = []
+    session.command = lambda cmd, msg_id, interval_us, **kw: sent.append((msg_id, interval_us)) or mavlink.MAV_RESULT_ACCEPTED
+    att, wind = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_WIND
+    session.stream(att, 0.05)
+    session.stream(att, 0.5)
+    session.stream(wind, 1.0)
+    session.stream(att, 0.02)
+    assert sent == [(att, 5e4), (att, 5e4), (wind, 1e6), (att, 2e4)]

@@ -113,6 +113,7 @@ class Session:
         self._last_gcs_heartbeat = -math.inf
         self._clock_start = _ClockFit()  # the first 2 wall s, for the clock check
         self._clock = _ClockFit()        # the whole session
+        self._intervals: dict[int, float] = {}   # the shortest interval asked of each message, s
         self.components: list[SessionComponent] = []
         self.listeners: list[Callable[[mavlink.MAVLink_message], None]] = []  # see every message from the target
 
@@ -289,8 +290,12 @@ class Session:
                             f"{cfg.telemetry_rate_hz:g} Hz")
 
     def stream(self, msg_id: int, interval_s: float) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: ``msg_id`` every ``interval_s`` (ArduPilot streams nothing on a
-        link by itself beyond its SRx rates, which a companion computer's port may leave at 0)."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL: ``msg_id`` every ``interval_s``, or at the shorter interval another
+        component asked of it before (ATTITUDE: 2 Hz for the watchdog, twice the rangefinder's rate for its
+        tilt; the autopilot keeps one interval per message, the last set). ArduPilot streams nothing on a link
+        by itself beyond its SRx rates, which a companion computer's port may leave at 0."""
+        interval_s = min(interval_s, self._intervals.get(msg_id, math.inf))
+        self._intervals[msg_id] = interval_s
         result = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_s * 1e6, timeout_s=1.0, retries=5)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             self.out(f"warning: SET_MESSAGE_INTERVAL {msg_id} answered {result_name(result, 'nothing')}")
