@@ -321,11 +321,17 @@ def test_the_autopilots_altitude_estimate_wanders_centimetres_about_the_truth(ru
 def test_replay_refuses_a_recorded_wind_or_vehicle_it_cannot_read_naming_the_file(tmp_path):
     from terrafollow.cli.replay import _recorded_vehicle_and_wind
     from terrafollow.errors import ConfigurationError
-    from terrafollow.vehicle.wind import Wind
+    from dataclasses import asdict
+
+    from terrafollow.vehicle.wind import GustFront, Wind
 
     path = tmp_path / "fly.json"
     assert _recorded_vehicle_and_wind({"wind": {"speed_mps": 5.0, "from_deg": 90.0}}, path) == (None, Wind(5.0, 90.0))
+    fronted = Wind(5.0, 90.0, 1.0, front=GustFront(60.0, 9.0, 180.0))
+    assert _recorded_vehicle_and_wind({"wind": asdict(fronted)}, path) == (None, fronted)
     for settings in ({"wind": {"speed_mps": 5.0, "from_deg": 400.0}}, {"wind": {"gust": 1.0}},
+                     {"wind": {"speed_mps": 5.0, "from_deg": 90.0, "front": {"at_s": -1.0, "speed_mps": 9.0,
+                                                                             "from_deg": 0.0}}},
                      {"vehicle": {"propeller_colour": "red"}}):
         with pytest.raises(ConfigurationError, match="fly.json: its recorded vehicle or wind"):
             _recorded_vehicle_and_wind(settings, path)

@@ -101,7 +101,7 @@ def load_controller_values(path: Path | None, controller: str) -> dict:
         from terrafollow.vehicle.wind import Wind
 
         try:
-            data = {**data, "wind": Wind(**data["wind"])}
+            data = {**data, "wind": Wind.from_dict(data["wind"])}
         except TypeError as exc:
             raise ConfigurationError(f"{path}: wind: {exc}") from None
     return data

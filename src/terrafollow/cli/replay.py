@@ -174,7 +174,7 @@ def _recorded_vehicle_and_wind(settings: dict, path: Path):
 
     try:
         vehicle = VehicleParams(**settings["vehicle"]) if settings.get("vehicle") else None
-        wind = Wind(**settings["wind"]) if settings.get("wind") else None
+        wind = Wind.from_dict(settings["wind"]) if settings.get("wind") else None
     except (TypeError, ConfigurationError) as exc:
         raise ConfigurationError(f"{path}: its recorded vehicle or wind is not one this version reads ({exc})") from None
     return vehicle, wind

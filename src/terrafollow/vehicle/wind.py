@@ -84,6 +84,12 @@ class Wind:
         if not (math.isfinite(self.turbulence_tc_s) and self.turbulence_tc_s > 0):
             raise ConfigurationError(f"Wind.turbulence_tc_s must be finite and > 0 s, got {self.turbulence_tc_s!r}")
 
+    @classmethod
+    def from_dict(cls, values: dict) -> Wind:
+        """The wind from its ``asdict`` form (a flight's settings file), its front included."""
+        front = values.get("front")
+        return cls(**{**values, **({"front": GustFront(**front)} if isinstance(front, dict) else {})})
+
     @property
     def calm(self) -> bool:
         """No steady wind and no turbulence (before any front): still air to plan for."""
